@@ -1,0 +1,240 @@
+"""Pinhole intrinsics: presets, readers for the common file formats, and back-projection.
+
+The camera frame is OpenCV's: x right, y down, z forward, metres.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from spdpose.errors import InputError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole camera intrinsics.
+
+    Attributes:
+        fx, fy: focal lengths, px.
+        cx, cy: principal point, px (pixel centres at integer coordinates, as in OpenCV).
+        width, height: image size the intrinsics belong to, px; None when unknown.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InputError(None, f"intrinsics {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise InputError(None, f"intrinsics {name} is not finite ({value})")
+        if self.fx <= 0 or self.fy <= 0:
+            raise InputError(
+                None, f"focal length must be positive (fx={self.fx:g}, fy={self.fy:g})"
+            )
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int) or value <= 0
+            ):
+                raise InputError(None, f"intrinsics {name} must be a positive integer, got {value!r}")
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 3x3 camera matrix K, float64."""
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    def to_dict(self) -> dict:
+        """Plain dict for JSON documents (width/height omitted when unknown)."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    def check_image(self, width: int, height: int, source: str | Path | None = None) -> None:
+        """Raise InputError when these intrinsics cannot belong to a width x height image."""
+        if self.width is not None and self.height is not None and (
+            (self.width, self.height) != (width, height)
+        ):
+            raise InputError(
+                source,
+                f"intrinsics are for {self.width}x{self.height} images but the image is "
+                f"{width}x{height}",
+            )
+        if not (0.0 <= self.cx <= width and 0.0 <= self.cy <= height):
+            raise InputError(
+                source,
+                f"principal point ({self.cx:g}, {self.cy:g}) lies outside the "
+                f"{width}x{height} image",
+            )
+
+
+#: Camera presets of the NOCS datasets.
+PRESETS: dict[str, Intrinsics] = {
+    "real275": Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480),
+    "camera25": Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480),
+}
+
+
+def preset(name: str) -> Intrinsics:
+    """Intrinsics of a named preset (``real275`` or ``camera25``)."""
+    key = name.lower()
+    if key not in PRESETS:
+        raise InputError("--camera", f"unknown camera {name!r} (known: {', '.join(PRESETS)})")
+    return PRESETS[key]
+
+
+def _from_matrix(values: object, source: Path, width=None, height=None) -> Intrinsics:
+    try:
+        k = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(source, "camera matrix holds non-numeric values") from None
+    if k.shape == (9,):
+        k = k.reshape(3, 3)
+    if k.shape != (3, 3):
+        raise InputError(source, f"camera matrix must be 3x3, got shape {k.shape}")
+    if not np.all(np.isfinite(k)):
+        raise InputError(source, "camera matrix holds NaN or infinite values")
+    if not np.allclose(k[2], [0.0, 0.0, 1.0]) or k[1, 0] != 0.0:
+        raise InputError(
+            source, "not a pinhole camera matrix (expected [[fx,0,cx],[0,fy,cy],[0,0,1]])"
+        )
+    if abs(k[0, 1]) > 1e-9:
+        raise InputError(source, f"camera matrix has skew {k[0, 1]:g}; only zero skew is supported")
+    try:
+        return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                          width, height)
+    except InputError as err:
+        raise InputError(source, err.problem) from None
+
+
+def _int_or_none(doc: dict, key: str, source: Path) -> int | None:
+    value = doc.get(key)
+    if value is None:
+        return None
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise InputError(source, f"{key} must be a positive integer, got {value!r}")
+    return value
+
+
+def load_intrinsics(path: str | Path) -> Intrinsics:
+    """Read intrinsics from a file.
+
+    Accepted: a JSON object ``{fx, fy, cx, cy[, width, height]}``; an Open3D
+    PinholeCameraIntrinsic JSON (``intrinsic_matrix``, 9 numbers in column-major order, with
+    ``width``/``height``); a JSON object with a 3x3 ``K`` or ``camera_matrix``; a JSON 3x3 list;
+    a text file of 9 numbers (row-major 3x3); or a ``.npy`` 3x3 array (never unpickled).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "intrinsics file not found")
+    if path.suffix.lower() == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as err:
+            raise InputError(path, f"not a readable .npy array ({err})") from None
+        return _from_matrix(arr, path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(path, f"cannot read intrinsics ({err})") from None
+    if not text.strip():
+        raise InputError(path, "intrinsics file is empty")
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError:
+        try:
+            numbers = [float(tok) for tok in text.replace(",", " ").split()]
+        except ValueError:
+            raise InputError(
+                path, "neither JSON nor a whitespace-separated 3x3 matrix"
+            ) from None
+        return _from_matrix(numbers, path)
+    if isinstance(doc, list):
+        return _from_matrix(doc, path)
+    if not isinstance(doc, dict):
+        raise InputError(path, "intrinsics JSON must be an object or a 3x3 list")
+    width, height = _int_or_none(doc, "width", path), _int_or_none(doc, "height", path)
+    if "intrinsic_matrix" in doc:  # Open3D stores K column-major
+        try:
+            k = np.asarray(doc["intrinsic_matrix"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(path, "intrinsic_matrix holds non-numeric values") from None
+        if k.shape != (9,):
+            raise InputError(path, f"intrinsic_matrix must hold 9 numbers, got shape {k.shape}")
+        return _from_matrix(k.reshape(3, 3).T, path, width, height)
+    for key in ("K", "camera_matrix"):
+        if key in doc:
+            return _from_matrix(doc[key], path, width, height)
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in doc]
+    if missing:
+        raise InputError(
+            path,
+            f"missing {', '.join(missing)} (expected {{fx, fy, cx, cy}}, an Open3D "
+            "intrinsic_matrix, or a 3x3 K)",
+        )
+    try:
+        return Intrinsics(doc["fx"], doc["fy"], doc["cx"], doc["cy"], width, height)
+    except InputError as err:
+        raise InputError(path, err.problem) from None
+
+
+def find_intrinsics_beside(image_path: str | Path) -> Path | None:
+    """The intrinsics file that travels with an image: ``intrinsics.json`` in its folder, else
+    a single Open3D-style ``camera*.json`` there (or in the parent, for ``color/`` layouts)."""
+    folder = Path(image_path).resolve().parent
+    for candidate_dir in (folder, folder.parent):
+        plain = candidate_dir / "intrinsics.json"
+        if plain.is_file():
+            return plain
+        cams = sorted(candidate_dir.glob("camera*.json"))
+        if len(cams) == 1:
+            return cams[0]
+    return None
+
+
+def backproject(depth_m: np.ndarray, intrinsics: Intrinsics, rows: np.ndarray,
+                cols: np.ndarray) -> np.ndarray:
+    """Back-project pixels to camera-frame points.
+
+    Args:
+        depth_m: (H, W) float, metres.
+        intrinsics: the camera.
+        rows, cols: (N,) int pixel coordinates.
+
+    Returns:
+        (N, 3) float32 points, metres: z = depth, x = (u - cx) z / fx, y = (v - cy) z / fy.
+    """
+    z = depth_m[rows, cols].astype(np.float64)
+    x = (cols - intrinsics.cx) * z / intrinsics.fx
+    y = (rows - intrinsics.cy) * z / intrinsics.fy
+    return np.stack([x, y, z], axis=1).astype(np.float32)
+
+
+def project(points: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Project camera-frame points to pixels.
+
+    Args:
+        points: (N, 3) metres, z > 0.
+
+    Returns:
+        (N, 2) float64 pixel coordinates (u, v).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    z = np.where(np.abs(p[:, 2]) < 1e-9, 1e-9, p[:, 2])
+    return np.stack(
+        [intrinsics.fx * p[:, 0] / z + intrinsics.cx, intrinsics.fy * p[:, 1] / z + intrinsics.cy],
+        axis=1,
+    )
