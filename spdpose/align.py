@@ -154,25 +154,36 @@ def ransac_umeyama(
                             inliers, sub.n_hypotheses)
 
     diameter = 2.0 * np.linalg.norm(src - src.mean(axis=0), axis=1).max()
+    # All hypotheses are drawn up front so that the result does not depend on the chunking.
     idx = rng.integers(0, n, size=(max_hypotheses, sample_size))
     scale, rotation, translation = umeyama_batch(src[idx], tgt[idx])
-    predicted = scale[:, None, None] * np.einsum("hij,nj->hni", rotation, src)
-    predicted += translation[:, None, :]
-    residual = np.linalg.norm(tgt[None] - predicted, axis=2)
-    with np.errstate(invalid="ignore"):
-        inlier_mask = residual < (scale * threshold_ratio * diameter)[:, None]
-    inlier_mask &= np.isfinite(scale)[:, None] & (scale > 0)[:, None]
-    ratios = inlier_mask.sum(axis=1) / n
-
-    best_so_far = np.maximum.accumulate(ratios)
-    i = np.arange(max_hypotheses)
-    done = (1.0 - (1.0 - best_so_far**sample_size) ** i) > confidence
-    n_used = int(np.argmax(done)) + 1 if done.any() else max_hypotheses
+    ok = np.isfinite(scale) & (scale > 0)
+    threshold = np.where(ok, scale * threshold_ratio * diameter, 0.0)
+    # Score hypotheses in chunks (bounded memory for large N) and stop at the chunk in which the
+    # sequential loop would have stopped.
+    chunk = int(max(1, min(max_hypotheses, 2_000_000 // (3 * n))))
+    ratios = np.zeros(max_hypotheses)
+    n_used = max_hypotheses
+    best_prev = 0.0
+    for start in range(0, max_hypotheses, chunk):
+        stop = min(start + chunk, max_hypotheses)
+        pred = np.einsum("hij,nj->hni", scale[start:stop, None, None] * rotation[start:stop], src)
+        pred += translation[start:stop, None, :]
+        residual = np.linalg.norm(tgt[None] - pred, axis=2)
+        ratios[start:stop] = (residual < threshold[start:stop, None]).sum(axis=1) / n
+        best_so_far = np.maximum(np.maximum.accumulate(ratios[start:stop]), best_prev)
+        best_prev = float(best_so_far[-1])
+        i = np.arange(start, stop)
+        done = (1.0 - (1.0 - best_so_far**sample_size) ** i) > confidence
+        if done.any():
+            n_used = start + int(np.argmax(done)) + 1
+            break
     best = int(np.argmax(ratios[:n_used]))
     best_ratio = float(ratios[best])
     if best_ratio < min_inlier_ratio or best_ratio == 0.0:
-        return RansacResult(Similarity.identity(), False, best_ratio, inlier_mask[best], n_used)
-    inliers = inlier_mask[best]
+        return RansacResult(Similarity.identity(), False, best_ratio, np.zeros(n, bool), n_used)
+    inliers = np.linalg.norm(tgt - (scale[best] * src @ rotation[best].T + translation[best]),
+                             axis=1) < threshold[best]
     fit = umeyama(src[inliers], tgt[inliers])
     if not np.isfinite(fit.scale) or fit.scale <= 0:
         return RansacResult(Similarity.identity(), False, best_ratio, inliers, n_used)

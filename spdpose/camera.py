@@ -193,7 +193,8 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
 
 def find_intrinsics_beside(image_path: str | Path) -> Path | None:
     """The intrinsics file that travels with an image: ``intrinsics.json`` in its folder, else
-    a single Open3D-style ``camera*.json`` there (or in the parent, for ``color/`` layouts)."""
+    a single Open3D-style ``camera*.json`` there (or in the parent, for ``color/`` layouts).
+    """
     folder = Path(image_path).resolve().parent
     for candidate_dir in (folder, folder.parent):
         plain = candidate_dir / "intrinsics.json"

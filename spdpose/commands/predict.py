@@ -1,0 +1,183 @@
+"""``spdpose predict``: one RGB-D frame to JSON poses, sizes and PLY reconstructions."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from spdpose.camera import Intrinsics, find_intrinsics_beside, load_intrinsics, preset
+from spdpose.commands.common import stderr_console, user_errors
+from spdpose.errors import InputError
+
+INTRINSICS_HELP = (
+    "give the camera with --intrinsics FILE (JSON {fx, fy, cx, cy}, Open3D camera JSON or a 3x3 "
+    "matrix), --camera real275|camera25, or --fx/--fy/--cx/--cy, or put an intrinsics.json "
+    "beside the colour image"
+)
+
+
+def resolve_intrinsics(rgb: Path, intrinsics_file: Path | None, camera: str | None,
+                       fx: float | None, fy: float | None, cx: float | None,
+                       cy: float | None) -> tuple[Intrinsics, str]:
+    """The frame's intrinsics and where they came from, by the documented precedence: an
+    explicit option, else a file beside the colour image; never a silent default.
+    """
+    given = [n for n, v in (("--intrinsics", intrinsics_file), ("--camera", camera)) if v]
+    numbers = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    if any(v is not None for v in numbers.values()):
+        given.append("--fx/--fy/--cx/--cy")
+    if len(given) > 1:
+        raise InputError(None, f"give the intrinsics once, not with {' and '.join(given)}")
+    if intrinsics_file is not None:
+        return load_intrinsics(intrinsics_file), f"file:{intrinsics_file}"
+    if camera is not None:
+        return preset(camera), f"preset:{camera.lower()}"
+    if given:
+        missing = [f"--{k}" for k, v in numbers.items() if v is None]
+        if missing:
+            raise InputError(None, f"missing {', '.join(missing)} (all four of --fx/--fy/--cx/--cy)")
+        try:
+            return Intrinsics(fx, fy, cx, cy), "options"
+        except InputError as err:
+            raise InputError("--fx/--fy/--cx/--cy", err.problem) from None
+    beside = find_intrinsics_beside(rgb)
+    if beside is not None:
+        return load_intrinsics(beside), f"file:{beside}"
+    raise InputError(rgb, f"no camera intrinsics: {INTRINSICS_HELP}")
+
+
+def _sibling(rgb: Path, suffix: str) -> Path | None:
+    """NOCS-style companion file of a colour image (``0000_color.png`` -> ``0000_mask.png``)."""
+    name = rgb.name
+    for tag in ("_color", "_rgb"):
+        if tag in name:
+            candidate = rgb.with_name(name[: name.rindex(tag)] + suffix)
+            return candidate if candidate.is_file() else None
+    return None
+
+
+def _print_table(console, result) -> None:
+    table = Table(title=f"{result.stem}: {len(result.objects)} object(s)", show_lines=False)
+    for col in ("id", "category", "status", "t (m)", "size (cm)", "inliers"):
+        table.add_column(col)
+    for o in result.objects:
+        t = ", ".join(f"{v:.3f}" for v in o.translation)
+        s = " x ".join(f"{100 * v:.1f}" for v in o.size)
+        ratio = "-" if o.inlier_ratio is None else f"{o.inlier_ratio:.2f}"
+        table.add_row(str(o.instance_id), o.category, o.status, t, s, ratio)
+    console.print(table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``predict`` command to the application."""
+
+    @app.command("predict")
+    def predict(
+        rgb: Path = typer.Argument(..., help="Colour image (8-bit PNG/JPEG: grey, RGB or RGBA)."),
+        depth: Path = typer.Argument(
+            ..., help="Depth: uint16 PNG (mm, or see --depth-scale), CAMERA25 3-channel PNG, "
+            "or .npy (float metres)."),
+        intrinsics: Path | None = typer.Option(
+            None, "--intrinsics", "-K", help="Intrinsics file: JSON {fx,fy,cx,cy}, Open3D "
+            "camera JSON, or a 3x3 matrix (JSON, text or .npy)."),
+        camera: str | None = typer.Option(None, "--camera", help="Preset: real275 or camera25."),
+        fx: float | None = typer.Option(None, "--fx", help="Focal length x, px."),
+        fy: float | None = typer.Option(None, "--fy", help="Focal length y, px."),
+        cx: float | None = typer.Option(None, "--cx", help="Principal point x, px."),
+        cy: float | None = typer.Option(None, "--cy", help="Principal point y, px."),
+        depth_scale: float = typer.Option(
+            1000.0, "--depth-scale", help="Integer depth units per metre (1000: mm; TUM: 5000)."),
+        masks: Path | None = typer.Option(
+            None, "--masks", help="Instance-id PNG (NOCS: id in the red channel; 0/255 "
+            "background). Default: NNNN_mask.png beside an NNNN_color.png."),
+        meta: Path | None = typer.Option(
+            None, "--meta", help="NOCS _meta.txt: instance_id class_id [synset] model_id."),
+        labels: Path | None = typer.Option(
+            None, "--labels", help="JSON mapping instance id to category (or {category, score})."),
+        model: Path | None = typer.Option(None, "--model", "-m", help="DeformNet ONNX file."),
+        nocs_map: Path | None = typer.Option(
+            None, "--nocs-map", help="Align this NOCS coordinate PNG instead of running a "
+            "network (the NOCS baseline's last stage; a debugging aid)."),
+        output: str | None = typer.Option(
+            None, "--output", "-o", help="Output folder, or '-' for the JSON document on stdout."),
+        overlay: bool = typer.Option(False, "--overlay", help="Also write <stem>_overlay.png."),
+        ply: bool = typer.Option(True, "--ply/--no-ply", help="Write PLY reconstructions."),
+        ply_frame: str = typer.Option(
+            "nocs", "--ply-frame", help="PLY frame: nocs (model frame) or camera (posed, m)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of point sampling and RANSAC."),
+        threads: int = typer.Option(0, "--threads", help="Network threads (0: all cores)."),
+        max_window: int = typer.Option(
+            440, "--max-window", help="Cap of the square crop window, px (reference: 440)."),
+        timings: bool = typer.Option(
+            True, "--timings/--no-timings",
+            help="Record per-stage times; --no-timings makes the JSON byte-identical across runs."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
+    ) -> None:
+        """Estimate pose, metric size and shape of every detected object in one RGB-D frame."""
+        from spdpose.detections import detections_from_files
+        from spdpose.nocs_files import read_nocs_map
+        from spdpose.outputs import OutputOptions, render_outputs, write_files_atomically
+        from spdpose.pipeline import Predictor, load_frame
+
+        console = stderr_console(quiet)
+        with user_errors(console):
+            t0 = time.perf_counter()
+            if model is not None and nocs_map is not None:
+                raise InputError(None, "give either --model or --nocs-map, not both")
+            if model is None and nocs_map is None:
+                from spdpose.models import default_deformnet
+
+                model = default_deformnet()
+                if model is None:
+                    raise InputError(
+                        None, "no DeformNet model: pass --model FILE.onnx or --nocs-map FILE "
+                        "(this installation has no bundled default model)")
+            if ply_frame not in ("nocs", "camera"):
+                raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
+            if masks is None:
+                masks = _sibling(rgb, "_mask.png")
+                if masks is None:
+                    raise InputError(
+                        rgb, "no detections: pass --masks FILE with --meta or --labels")
+                if meta is None and labels is None:
+                    meta = _sibling(rgb, "_meta.txt")
+                console.print(f"using masks {masks}" + (f" and meta {meta}" if meta else ""))
+            if meta is None and labels is None:
+                raise InputError(masks, "instance labels missing: pass --meta or --labels")
+            if output not in (None, "-") and Path(output).exists() and not Path(output).is_dir():
+                raise InputError(output, "output path exists and is not a folder")
+            intr, source = resolve_intrinsics(rgb, intrinsics, camera, fx, fy, cx, cy)
+            frame = load_frame(rgb, depth, intr, depth_scale=depth_scale, intrinsics_source=source)
+            detections = detections_from_files(masks, (frame.height, frame.width), meta_path=meta,
+                                               labels_path=labels)
+            coords = read_nocs_map(nocs_map) if nocs_map is not None else None
+            t_read = time.perf_counter()
+            predictor = Predictor(model, threads=threads, max_window=max_window)
+            t_load = time.perf_counter()
+            inputs = {"masks": str(masks), "meta": str(meta) if meta else None,
+                      "labels": str(labels) if labels else None,
+                      "nocs_map": str(nocs_map) if nocs_map else None}
+            result = predictor.predict(frame, detections, seed=seed, nocs_map=coords,
+                                       inputs=inputs)
+            t_pred = time.perf_counter()
+            timing = dict(read=1e3 * (t_read - t0), load_model=1e3 * (t_load - t_read))
+            timing.update(result.timings_ms)
+            timing["total"] = 1e3 * (t_pred - t0)
+            result.timings_ms = timing if timings else None
+            for w in result.warnings:
+                console.print(f"warning: {w}", style="yellow", markup=False)
+            options = OutputOptions(ply=ply and output not in (None, "-"), ply_frame=ply_frame,
+                                    overlay=overlay and output not in (None, "-"))
+            files = render_outputs(result, options, frame.rgb, frame.intrinsics)
+            if output == "-":
+                sys.stdout.write(files[f"{result.stem}.json"].decode("utf-8"))
+                sys.stdout.flush()
+            elif output is not None:
+                written = write_files_atomically(output, files)
+                console.print(f"wrote {len(written)} file(s) to {output}", markup=False)
+            if output != "-":
+                _print_table(console, result)

@@ -1,0 +1,132 @@
+"""Detections (category, score, box, mask) from files: an instance mask with a NOCS meta file or
+a labels JSON. Network segmenters produce the same :class:`Detection`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from spdpose.categories import CATEGORIES, category_of
+from spdpose.errors import InputError
+from spdpose.nocs_files import instance_ids, read_instance_mask, read_meta
+from spdpose.preprocess import mask_bbox
+
+
+@dataclass
+class Detection:
+    """One detected instance.
+
+    Attributes:
+        instance_id: id of the instance (its value in the mask file).
+        category: one of CATEGORIES.
+        score: detector confidence in [0, 1]; 1.0 for given masks without a score.
+        mask: (H, W) bool.
+        bbox: (y1, x1, y2, x2), px; y2, x2 exclusive.
+    """
+
+    instance_id: int
+    category: str
+    score: float
+    mask: np.ndarray
+    bbox: tuple[int, int, int, int]
+
+
+def _labels_from_json(path: Path) -> dict[int, tuple[str, float]]:
+    if not path.is_file():
+        raise InputError(path, "labels file not found")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InputError(path, f"not valid JSON ({err})") from None
+    items: list[tuple[object, object]]
+    if isinstance(doc, dict):
+        items = list(doc.items())
+    elif isinstance(doc, list):
+        items = []
+        for entry in doc:
+            if not isinstance(entry, dict) or "instance_id" not in entry:
+                raise InputError(path, "a labels list must hold objects with an instance_id")
+            items.append((entry["instance_id"], entry))
+    else:
+        raise InputError(path, "labels must be a JSON object or list")
+    labels: dict[int, tuple[str, float]] = {}
+    for key, value in items:
+        try:
+            inst = int(key)
+        except (TypeError, ValueError):
+            raise InputError(path, f"instance id {key!r} is not an integer") from None
+        if isinstance(value, str):
+            category, score = value, 1.0
+        elif isinstance(value, dict) and isinstance(value.get("category"), str):
+            category, score = value["category"], value.get("score", 1.0)
+        else:
+            raise InputError(
+                path, f"instance {inst}: expected a category name or {{category, score}}"
+            )
+        if category not in CATEGORIES:
+            raise InputError(
+                path, f"instance {inst}: unknown category {category!r} "
+                f"(known: {', '.join(CATEGORIES)})"
+            )
+        if isinstance(score, bool) or not isinstance(score, (int, float)) or not (
+            math.isfinite(score) and 0.0 <= score <= 1.0
+        ):
+            raise InputError(path, f"instance {inst}: score must be a number in [0, 1]")
+        labels[inst] = (category, float(score))
+    return labels
+
+
+def _labels_from_meta(path: Path) -> dict[int, tuple[str, float] | None]:
+    return {
+        e.instance_id: (category_of(e.class_id), 1.0) if e.class_id > 0 else None
+        for e in read_meta(path)
+    }
+
+
+def detections_from_files(
+    mask_path: str | Path,
+    image_size: tuple[int, int],
+    *,
+    meta_path: str | Path | None = None,
+    labels_path: str | Path | None = None,
+) -> list[Detection]:
+    """Detections from an instance mask and its labels.
+
+    Instances labelled as background (class id 0 in a meta file) are skipped; an instance in
+    the mask without a label is an error; labels of instances absent from the mask are ignored
+    (fully occluded objects).
+
+    Args:
+        mask_path: NOCS instance-id PNG.
+        image_size: (height, width) of the frame, px.
+        meta_path / labels_path: exactly one of them.
+    """
+    mask_path = Path(mask_path)
+    if (meta_path is None) == (labels_path is None):
+        raise InputError(mask_path, "give the instance labels with exactly one of --meta or --labels")
+    ids_img = read_instance_mask(mask_path)
+    if ids_img.shape != tuple(image_size):
+        raise InputError(
+            mask_path, f"mask is {ids_img.shape[1]}x{ids_img.shape[0]} but the frame is "
+            f"{image_size[1]}x{image_size[0]}"
+        )
+    label_file = Path(meta_path if meta_path is not None else labels_path)
+    labels = (_labels_from_meta(label_file) if meta_path is not None
+              else _labels_from_json(label_file))
+    detections = []
+    for inst in instance_ids(ids_img):
+        if inst not in labels:
+            raise InputError(label_file, f"instance {inst} of {mask_path.name} has no label")
+        label = labels[inst]
+        if label is None:
+            continue
+        mask = ids_img == inst
+        bbox = mask_bbox(mask)
+        assert bbox is not None  # the id was found in the mask
+        detections.append(Detection(inst, label[0], label[1], mask, bbox))
+    return detections
