@@ -105,6 +105,13 @@ def umeyama(source: np.ndarray, target: np.ndarray) -> Similarity:
     return Similarity(float(scale[0]), rotation[0], translation[0])
 
 
+def _inliers(scale, rotation, translation, threshold, src, tgt) -> np.ndarray:
+    """(H, N) bool: residual of each point under each hypothesis below its threshold."""
+    pred = np.einsum("hij,nj->hni", scale[:, None, None] * rotation, src)
+    pred += translation[:, None, :]
+    return np.linalg.norm(tgt[None] - pred, axis=2) < threshold[:, None]
+
+
 def ransac_umeyama(
     source: np.ndarray,
     target: np.ndarray,
@@ -167,10 +174,9 @@ def ransac_umeyama(
     best_prev = 0.0
     for start in range(0, max_hypotheses, chunk):
         stop = min(start + chunk, max_hypotheses)
-        pred = np.einsum("hij,nj->hni", scale[start:stop, None, None] * rotation[start:stop], src)
-        pred += translation[start:stop, None, :]
-        residual = np.linalg.norm(tgt[None] - pred, axis=2)
-        ratios[start:stop] = (residual < threshold[start:stop, None]).sum(axis=1) / n
+        sl = slice(start, stop)
+        ratios[sl] = _inliers(scale[sl], rotation[sl], translation[sl], threshold[sl], src,
+                              tgt).sum(axis=1) / n
         best_so_far = np.maximum(np.maximum.accumulate(ratios[start:stop]), best_prev)
         best_prev = float(best_so_far[-1])
         i = np.arange(start, stop)
@@ -180,10 +186,10 @@ def ransac_umeyama(
             break
     best = int(np.argmax(ratios[:n_used]))
     best_ratio = float(ratios[best])
+    sl = slice(best, best + 1)
+    inliers = _inliers(scale[sl], rotation[sl], translation[sl], threshold[sl], src, tgt)[0]
     if best_ratio < min_inlier_ratio or best_ratio == 0.0:
-        return RansacResult(Similarity.identity(), False, best_ratio, np.zeros(n, bool), n_used)
-    inliers = np.linalg.norm(tgt - (scale[best] * src @ rotation[best].T + translation[best]),
-                             axis=1) < threshold[best]
+        return RansacResult(Similarity.identity(), False, best_ratio, inliers, n_used)
     fit = umeyama(src[inliers], tgt[inliers])
     if not np.isfinite(fit.scale) or fit.scale <= 0:
         return RansacResult(Similarity.identity(), False, best_ratio, inliers, n_used)

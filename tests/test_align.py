@@ -1,0 +1,125 @@
+import numpy as np
+import pytest
+
+from spdpose.align import ransac_umeyama, umeyama, umeyama_batch
+from spdpose.rotations import rotation_angle_deg
+
+from .scenes import rotation_xyz
+
+
+def _known(rng, n=1024):
+    src = rng.uniform(-0.5, 0.5, size=(n, 3))
+    rot = rotation_xyz(25, -60, 130)
+    scale, t = 0.23, np.array([0.12, -0.07, 0.85])
+    return src, rot, scale, t, scale * src @ rot.T + t
+
+
+def test_umeyama_recovers_exact_similarity():
+    src, rot, scale, t, tgt = _known(np.random.default_rng(0), 50)
+    fit = umeyama(src, tgt)
+    assert fit.scale == pytest.approx(scale, rel=1e-12)
+    np.testing.assert_allclose(fit.rotation, rot, atol=1e-12)
+    np.testing.assert_allclose(fit.translation, t, atol=1e-12)
+    np.testing.assert_allclose(fit.apply(src), tgt, atol=1e-12)
+
+
+def test_umeyama_never_returns_a_reflection():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(40, 3))
+    tgt = src * np.array([-1.0, 1.0, 1.0])  # a mirror image: best proper rotation is not it
+    fit = umeyama(src, tgt)
+    assert np.linalg.det(fit.rotation) == pytest.approx(1.0)
+    np.testing.assert_allclose(fit.rotation @ fit.rotation.T, np.eye(3), atol=1e-12)
+
+
+def test_umeyama_batch_degenerate_set_gives_nan_scale():
+    src = np.ones((2, 5, 3))
+    src[1] = np.random.default_rng(0).normal(size=(5, 3))
+    scale, _, _ = umeyama_batch(src, src * 2.0)
+    assert np.isnan(scale[0]) and scale[1] == pytest.approx(2.0)
+
+
+def test_ransac_with_30_percent_outliers_and_2mm_noise():
+    rng = np.random.default_rng(2)
+    src, rot, scale, t, tgt = _known(rng)
+    tgt = tgt + rng.normal(0, 0.002, size=tgt.shape)
+    outliers = rng.random(len(src)) < 0.3
+    tgt[outliers] = rng.uniform(-0.3, 0.3, size=(outliers.sum(), 3)) + t
+    res = ransac_umeyama(src, tgt, np.random.default_rng(3))
+    assert res.success
+    assert rotation_angle_deg(res.transform.rotation, rot) < 0.5
+    assert np.linalg.norm(res.transform.translation - t) < 0.002
+    assert abs(res.transform.scale / scale - 1) < 0.005
+    assert res.inlier_ratio == pytest.approx(res.inliers.mean())
+    assert not res.inliers[outliers].mean() > 0.1
+
+
+def test_ransac_with_95_percent_outliers_reports_failure():
+    rng = np.random.default_rng(4)
+    src, _, _, t, tgt = _known(rng)
+    outliers = rng.permutation(len(src))[: int(0.95 * len(src))]
+    tgt[outliers] = rng.uniform(-0.3, 0.3, size=(len(outliers), 3)) + t
+    res = ransac_umeyama(src, tgt, np.random.default_rng(5))
+    assert not res.success
+    assert res.inlier_ratio < 0.1
+    np.testing.assert_array_equal(res.transform.matrix, np.eye(4))
+
+
+def _sequential_reference(src, tgt, idx):
+    """The reference procedure as a plain loop over the same hypotheses."""
+    diameter = 2 * np.linalg.norm(src - src.mean(0), axis=1).max()
+    best, best_inliers, n_used = 0.0, None, 0
+    for i in range(len(idx)):
+        fit = umeyama(src[idx[i]], tgt[idx[i]])
+        res = np.linalg.norm(tgt - fit.apply(src), axis=1)
+        inl = res < fit.scale * diameter / 10
+        ratio = inl.mean()
+        if ratio > best:
+            best, best_inliers = ratio, inl
+        n_used = i + 1
+        if 1 - (1 - best**5) ** i > 0.99:
+            break
+    return best, best_inliers, n_used
+
+
+@pytest.mark.parametrize("outlier_ratio", [0.0, 0.5, 0.75, 0.97])
+def test_vectorised_ransac_equals_the_sequential_loop(outlier_ratio):
+    rng = np.random.default_rng(6)
+    src, _, _, t, tgt = _known(rng, 300)
+    k = int(outlier_ratio * len(src))
+    tgt[:k] = rng.uniform(-0.3, 0.3, size=(k, 3)) + t
+    idx = np.random.default_rng(7).integers(0, len(src), size=(128, 5))
+    best, inliers, n_used = _sequential_reference(src, tgt, idx)
+    res = ransac_umeyama(src, tgt, np.random.default_rng(7))
+    assert res.n_hypotheses == n_used
+    assert res.inlier_ratio == pytest.approx(best)
+    np.testing.assert_array_equal(res.inliers, inliers)
+    if best < 0.1:  # the reference gives up: identity pose
+        assert not res.success
+        np.testing.assert_array_equal(res.transform.matrix, np.eye(4))
+    else:
+        ref = umeyama(src[inliers], tgt[inliers])
+        np.testing.assert_allclose(res.transform.matrix, ref.matrix, atol=1e-12)
+
+
+def test_ransac_is_reproducible_with_a_seed():
+    rng = np.random.default_rng(8)
+    src, _, _, t, tgt = _known(rng)
+    tgt[:400] = rng.uniform(-0.3, 0.3, size=(400, 3)) + t
+    a = ransac_umeyama(src, tgt, np.random.default_rng(11))
+    b = ransac_umeyama(src, tgt, np.random.default_rng(11))
+    np.testing.assert_array_equal(a.transform.matrix, b.transform.matrix)
+
+
+def test_ransac_degenerate_inputs_do_not_crash():
+    rng = np.random.default_rng(9)
+    same = np.zeros((100, 3))
+    res = ransac_umeyama(same, same, rng)
+    assert not res.success and np.isfinite(res.transform.matrix).all()
+    res = ransac_umeyama(np.zeros((2, 3)), np.zeros((2, 3)), rng)
+    assert not res.success
+    src, rot, scale, t, tgt = _known(rng, 200)
+    src[:10] = np.nan
+    res = ransac_umeyama(src, tgt, rng)
+    assert res.success and rotation_angle_deg(res.transform.rotation, rot) < 1e-6
+    assert not res.inliers[:10].any()

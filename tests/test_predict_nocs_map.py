@@ -1,0 +1,72 @@
+"""End to end with --nocs-map on an exactly rendered scene of known poses."""
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+
+from spdpose.categories import SYMMETRIC
+from spdpose.results import frame_schema
+from spdpose.rotations import axis_angle_deg, rotation_angle_deg
+
+from .cli_runner import run_cli
+
+
+@pytest.fixture(scope="module")
+def nocs_result(box_scene, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--nocs-map",
+                  box_scene["coord"], "-o", out, "--overlay")
+    assert res.exit_code == 0, res.stderr
+    return out, json.loads((out / "0000.json").read_text())
+
+
+def test_every_pose_is_recovered(box_scene, nocs_result):
+    _, doc = nocs_result
+    assert [o["instance_id"] for o in doc["objects"]] == [1, 2, 3, 4]
+    for obj, box in zip(doc["objects"], box_scene["boxes"], strict=True):
+        assert obj["category"] == box.category and obj["status"] == "ok"
+        rot = np.array(obj["rotation"])
+        err = (axis_angle_deg(rot, box.rotation) if box.category in SYMMETRIC
+               else rotation_angle_deg(rot, box.rotation))
+        assert err < 1.0, (box.category, err)
+        assert np.linalg.norm(np.array(obj["translation"]) - box.translation) < 0.005
+        assert abs(obj["scale"] / box.scale - 1) < 0.01
+        # sizes from the observed NOCS points: never larger than the box (+ quantisation)
+        assert np.all(np.array(obj["nocs_size"]) <= box.extent + 2 / 255)
+
+
+def test_document_validates_and_is_consistent(nocs_result):
+    out, doc = nocs_result
+    jsonschema.validate(doc, frame_schema())
+    assert doc["model"]["kind"] == "nocs-map"
+    assert doc["intrinsics"]["source"].startswith("file:")
+    for obj in doc["objects"]:
+        srt = np.array(obj["sRT"])
+        np.testing.assert_allclose(srt[:3, :3], obj["scale"] * np.array(obj["rotation"]))
+        np.testing.assert_allclose(srt[:3, 3], obj["translation"])
+        np.testing.assert_allclose(obj["size"], obj["scale"] * np.array(obj["nocs_size"]))
+        w, x, y, z = obj["quaternion"]
+        r = np.array(obj["rotation"])
+        assert w == pytest.approx(np.sqrt(1 + np.trace(r)) / 2, abs=1e-9)
+        assert obj["reconstruction"] is None  # no network, no reconstruction
+    assert (out / "0000_overlay.png").stat().st_size > 0
+
+
+def test_stdout_mode_prints_only_the_document(box_scene):
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--nocs-map",
+                  box_scene["coord"], "-o", "-")
+    assert res.exit_code == 0
+    doc = json.loads(res.stdout)
+    assert len(doc["objects"]) == 4
+    assert "using masks" in res.stderr
+
+
+def test_same_seed_same_bytes(box_scene, tmp_path):
+    docs = []
+    for k in range(2):
+        run_cli("predict", box_scene["rgb"], box_scene["depth"], "--nocs-map", box_scene["coord"],
+                "-o", tmp_path / str(k), "--no-timings", "--seed", "5")
+        docs.append((tmp_path / str(k) / "0000.json").read_bytes())
+    assert docs[0] == docs[1]
