@@ -206,6 +206,43 @@ def find_intrinsics_beside(image_path: str | Path) -> Path | None:
     return None
 
 
+INTRINSICS_HELP = (
+    "give the camera with --intrinsics FILE (JSON {fx, fy, cx, cy}, Open3D camera JSON or a 3x3 "
+    "matrix), --camera real275|camera25, or --fx/--fy/--cx/--cy, or put an intrinsics.json "
+    "beside the colour image"
+)
+
+
+def resolve_intrinsics(rgb: Path, intrinsics_file: Path | None, camera: str | None,
+                       fx: float | None, fy: float | None, cx: float | None,
+                       cy: float | None) -> tuple[Intrinsics, str]:
+    """The frame's intrinsics and where they came from, by the documented precedence: an
+    explicit option, else a file beside the colour image; never a silent default.
+    """
+    given = [n for n, v in (("--intrinsics", intrinsics_file), ("--camera", camera)) if v]
+    numbers = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    if any(v is not None for v in numbers.values()):
+        given.append("--fx/--fy/--cx/--cy")
+    if len(given) > 1:
+        raise InputError(None, f"give the intrinsics once, not with {' and '.join(given)}")
+    if intrinsics_file is not None:
+        return load_intrinsics(intrinsics_file), f"file:{intrinsics_file}"
+    if camera is not None:
+        return preset(camera), f"preset:{camera.lower()}"
+    if given:
+        missing = [f"--{k}" for k, v in numbers.items() if v is None]
+        if missing:
+            raise InputError(None, f"missing {', '.join(missing)} (all four of --fx/--fy/--cx/--cy)")
+        try:
+            return Intrinsics(fx, fy, cx, cy), "options"
+        except InputError as err:
+            raise InputError("--fx/--fy/--cx/--cy", err.problem) from None
+    beside = find_intrinsics_beside(rgb)
+    if beside is not None:
+        return load_intrinsics(beside), f"file:{beside}"
+    raise InputError(rgb, f"no camera intrinsics: {INTRINSICS_HELP}")
+
+
 def backproject(depth_m: np.ndarray, intrinsics: Intrinsics, rows: np.ndarray,
                 cols: np.ndarray) -> np.ndarray:
     """Back-project pixels to camera-frame points.

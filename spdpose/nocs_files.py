@@ -146,3 +146,14 @@ def read_nocs_map(path: str | Path) -> np.ndarray:
     if img.dtype != np.uint8:
         raise InputError(path, f"NOCS map must be 8-bit, got {img.dtype}")
     return decode_nocs_map(img[:, :, :3])
+
+
+def companion_file(rgb: str | Path, suffix: str) -> Path | None:
+    """NOCS-style companion file of a colour image (``0000_color.png`` -> ``0000_mask.png``)."""
+    rgb = Path(rgb)
+    name = rgb.name
+    for tag in ("_color", "_rgb"):
+        if tag in name:
+            candidate = rgb.with_name(name[: name.rindex(tag)] + suffix)
+            return candidate if candidate.is_file() else None
+    return None

@@ -9,55 +9,10 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from spdpose.camera import Intrinsics, find_intrinsics_beside, load_intrinsics, preset
+from spdpose.camera import resolve_intrinsics
 from spdpose.commands.common import stderr_console, user_errors
 from spdpose.errors import InputError
-
-INTRINSICS_HELP = (
-    "give the camera with --intrinsics FILE (JSON {fx, fy, cx, cy}, Open3D camera JSON or a 3x3 "
-    "matrix), --camera real275|camera25, or --fx/--fy/--cx/--cy, or put an intrinsics.json "
-    "beside the colour image"
-)
-
-
-def resolve_intrinsics(rgb: Path, intrinsics_file: Path | None, camera: str | None,
-                       fx: float | None, fy: float | None, cx: float | None,
-                       cy: float | None) -> tuple[Intrinsics, str]:
-    """The frame's intrinsics and where they came from, by the documented precedence: an
-    explicit option, else a file beside the colour image; never a silent default.
-    """
-    given = [n for n, v in (("--intrinsics", intrinsics_file), ("--camera", camera)) if v]
-    numbers = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
-    if any(v is not None for v in numbers.values()):
-        given.append("--fx/--fy/--cx/--cy")
-    if len(given) > 1:
-        raise InputError(None, f"give the intrinsics once, not with {' and '.join(given)}")
-    if intrinsics_file is not None:
-        return load_intrinsics(intrinsics_file), f"file:{intrinsics_file}"
-    if camera is not None:
-        return preset(camera), f"preset:{camera.lower()}"
-    if given:
-        missing = [f"--{k}" for k, v in numbers.items() if v is None]
-        if missing:
-            raise InputError(None, f"missing {', '.join(missing)} (all four of --fx/--fy/--cx/--cy)")
-        try:
-            return Intrinsics(fx, fy, cx, cy), "options"
-        except InputError as err:
-            raise InputError("--fx/--fy/--cx/--cy", err.problem) from None
-    beside = find_intrinsics_beside(rgb)
-    if beside is not None:
-        return load_intrinsics(beside), f"file:{beside}"
-    raise InputError(rgb, f"no camera intrinsics: {INTRINSICS_HELP}")
-
-
-def _sibling(rgb: Path, suffix: str) -> Path | None:
-    """NOCS-style companion file of a colour image (``0000_color.png`` -> ``0000_mask.png``)."""
-    name = rgb.name
-    for tag in ("_color", "_rgb"):
-        if tag in name:
-            candidate = rgb.with_name(name[: name.rindex(tag)] + suffix)
-            return candidate if candidate.is_file() else None
-    return None
+from spdpose.nocs_files import companion_file
 
 
 def _print_table(console, result) -> None:
@@ -139,12 +94,12 @@ def register(app: typer.Typer) -> None:
             if ply_frame not in ("nocs", "camera"):
                 raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
             if masks is None:
-                masks = _sibling(rgb, "_mask.png")
+                masks = companion_file(rgb, "_mask.png")
                 if masks is None:
                     raise InputError(
                         rgb, "no detections: pass --masks FILE with --meta or --labels")
                 if meta is None and labels is None:
-                    meta = _sibling(rgb, "_meta.txt")
+                    meta = companion_file(rgb, "_meta.txt")
                 console.print(f"using masks {masks}" + (f" and meta {meta}" if meta else ""))
             if meta is None and labels is None:
                 raise InputError(masks, "instance labels missing: pass --meta or --labels")
