@@ -12,7 +12,6 @@ from rich.table import Table
 from spdpose.camera import resolve_intrinsics
 from spdpose.commands.common import stderr_console, user_errors
 from spdpose.errors import InputError
-from spdpose.nocs_files import companion_file
 
 
 def _print_table(console, result) -> None:
@@ -73,14 +72,12 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
     ) -> None:
         """Estimate pose, metric size and shape of every detected object in one RGB-D frame."""
-        from spdpose.detections import detections_from_files
-        from spdpose.nocs_files import read_nocs_map
-        from spdpose.outputs import OutputOptions, render_outputs, write_files_atomically
-        from spdpose.pipeline import Predictor, load_frame
+        from spdpose.jobs import FrameFiles, predict_files
+        from spdpose.outputs import OutputOptions, write_files_atomically
+        from spdpose.pipeline import Predictor
 
         console = stderr_console(quiet)
         with user_errors(console):
-            t0 = time.perf_counter()
             if model is not None and nocs_map is not None:
                 raise InputError(None, "give either --model or --nocs-map, not both")
             if model is None and nocs_map is None:
@@ -93,46 +90,33 @@ def register(app: typer.Typer) -> None:
                         "(this installation has no bundled default model)")
             if ply_frame not in ("nocs", "camera"):
                 raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
-            if masks is None:
-                masks = companion_file(rgb, "_mask.png")
-                if masks is None:
-                    raise InputError(
-                        rgb, "no detections: pass --masks FILE with --meta or --labels")
-                if meta is None and labels is None:
-                    meta = companion_file(rgb, "_meta.txt")
-                console.print(f"using masks {masks}" + (f" and meta {meta}" if meta else ""))
-            if meta is None and labels is None:
-                raise InputError(masks, "instance labels missing: pass --meta or --labels")
-            if output not in (None, "-") and Path(output).exists() and not Path(output).is_dir():
+            to_folder = output not in (None, "-")
+            if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")
+            files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map).with_companions()
+            if masks is None:
+                console.print(f"using masks {files.masks}"
+                              + (f" and meta {files.meta}" if files.meta else ""), markup=False)
             intr, source = resolve_intrinsics(rgb, intrinsics, camera, fx, fy, cx, cy)
-            frame = load_frame(rgb, depth, intr, depth_scale=depth_scale, intrinsics_source=source)
-            detections = detections_from_files(masks, (frame.height, frame.width), meta_path=meta,
-                                               labels_path=labels)
-            coords = read_nocs_map(nocs_map) if nocs_map is not None else None
-            t_read = time.perf_counter()
-            predictor = Predictor(model, threads=threads, max_window=max_window)
-            t_load = time.perf_counter()
-            inputs = {"masks": str(masks), "meta": str(meta) if meta else None,
-                      "labels": str(labels) if labels else None,
-                      "nocs_map": str(nocs_map) if nocs_map else None}
-            result = predictor.predict(frame, detections, seed=seed, nocs_map=coords,
-                                       inputs=inputs)
-            t_pred = time.perf_counter()
-            timing = dict(read=1e3 * (t_read - t0), load_model=1e3 * (t_load - t_read))
-            timing.update(result.timings_ms)
-            timing["total"] = 1e3 * (t_pred - t0)
-            result.timings_ms = timing if timings else None
+            t0 = time.perf_counter()
+            predictor = Predictor(model if nocs_map is None else None, threads=threads,
+                                  max_window=max_window)
+            load_ms = 1e3 * (time.perf_counter() - t0)
+            options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
+                                    overlay=overlay and to_folder)
+            result, rendered = predict_files(
+                predictor, files, intr, intrinsics_source=source, depth_scale=depth_scale,
+                seed=seed, options=options, timings=timings)
+            if timings:
+                console.print(f"model load {load_ms:.0f} ms, frame {result.timings_ms['total']:.0f} ms",
+                              markup=False)
             for w in result.warnings:
                 console.print(f"warning: {w}", style="yellow", markup=False)
-            options = OutputOptions(ply=ply and output not in (None, "-"), ply_frame=ply_frame,
-                                    overlay=overlay and output not in (None, "-"))
-            files = render_outputs(result, options, frame.rgb, frame.intrinsics)
             if output == "-":
-                sys.stdout.write(files[f"{result.stem}.json"].decode("utf-8"))
+                sys.stdout.write(rendered[f"{result.stem}.json"].decode("utf-8"))
                 sys.stdout.flush()
             elif output is not None:
-                written = write_files_atomically(output, files)
+                written = write_files_atomically(output, rendered)
                 console.print(f"wrote {len(written)} file(s) to {output}", markup=False)
             if output != "-":
                 _print_table(console, result)

@@ -1,0 +1,83 @@
+"""One frame from files to result documents: the unit of work of ``predict`` and batch runs."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from spdpose.camera import Intrinsics
+from spdpose.detections import detections_from_files
+from spdpose.errors import InputError
+from spdpose.nocs_files import companion_file, read_nocs_map
+from spdpose.outputs import OutputOptions, render_outputs
+from spdpose.pipeline import Predictor, load_frame
+from spdpose.results import FrameResult
+
+
+@dataclass(frozen=True)
+class FrameFiles:
+    """The input files of one frame.
+
+    Attributes:
+        rgb, depth: colour and depth images.
+        masks: instance-id PNG; meta / labels: its labels (one of the two).
+        nocs_map: NOCS coordinate PNG to align instead of running a network.
+    """
+
+    rgb: Path
+    depth: Path
+    masks: Path | None = None
+    meta: Path | None = None
+    labels: Path | None = None
+    nocs_map: Path | None = None
+
+    def with_companions(self) -> FrameFiles:
+        """Fill in NOCS-style companions (``NNNN_mask.png``, ``NNNN_meta.txt``) that lie beside
+        an ``NNNN_color.png`` when masks or labels were not given.
+        """
+        masks, meta = self.masks, self.meta
+        if masks is None:
+            masks = companion_file(self.rgb, "_mask.png")
+            if masks is None:
+                raise InputError(self.rgb, "no detections: pass --masks FILE with --meta or --labels")
+        if meta is None and self.labels is None:
+            meta = companion_file(self.rgb, "_meta.txt")
+            if meta is None:
+                raise InputError(masks, "instance labels missing: pass --meta or --labels")
+        return replace(self, masks=masks, meta=meta)
+
+    def record(self) -> dict:
+        """The optional input paths for the result document."""
+        return {k: (str(v) if v is not None else None) for k, v in
+                (("masks", self.masks), ("meta", self.meta), ("labels", self.labels),
+                 ("nocs_map", self.nocs_map))}
+
+
+def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsics, *,
+                  intrinsics_source: str = "given", depth_scale: float = 1000.0, seed: int = 0,
+                  options: OutputOptions | None = None,
+                  timings: bool = True) -> tuple[FrameResult, dict[str, bytes]]:
+    """Read a frame, predict, and render its output files in memory.
+
+    Nothing is written: the caller stores the returned ``{file name: bytes}`` (the JSON last),
+    e.g. with :func:`spdpose.outputs.write_files_atomically`.
+
+    Returns:
+        The frame's result and its rendered files.
+    """
+    t0 = time.perf_counter()
+    files = files.with_companions()
+    frame = load_frame(files.rgb, files.depth, intrinsics, depth_scale=depth_scale,
+                       intrinsics_source=intrinsics_source)
+    detections = detections_from_files(files.masks, (frame.height, frame.width),
+                                       meta_path=files.meta, labels_path=files.labels)
+    coords = read_nocs_map(files.nocs_map) if files.nocs_map is not None else None
+    t1 = time.perf_counter()
+    result = predictor.predict(frame, detections, seed=seed, nocs_map=coords,
+                               inputs=files.record())
+    t2 = time.perf_counter()
+    stages = {"read": 1e3 * (t1 - t0), **result.timings_ms, "total": 1e3 * (t2 - t0)}
+    result.timings_ms = stages if timings else None
+    rendered = render_outputs(result, options or OutputOptions(), frame.rgb, frame.intrinsics)
+    return result, rendered
