@@ -129,6 +129,13 @@ class OutputOptions:
     overlay: bool = False
 
 
+def umask_mode() -> int:
+    """The permission bits a plainly created file gets (mkstemp would give 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def _check_out_dir(out_dir: Path) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(out_dir, "output path exists and is not a folder")
@@ -175,6 +182,7 @@ def write_files_atomically(out_dir: str | Path, files: dict[str, bytes]) -> list
     out_dir = Path(out_dir)
     _check_out_dir(out_dir)
     staged: list[tuple[Path, Path]] = []
+    mode = umask_mode()
     try:
         for name, data in files.items():
             fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=out_dir)
@@ -183,6 +191,7 @@ def write_files_atomically(out_dir: str | Path, files: dict[str, bytes]) -> list
                 fh.write(data)
                 fh.flush()
                 os.fsync(fh.fileno())
+            os.chmod(tmp, mode)
     except OSError as err:
         for tmp, _ in staged:
             tmp.unlink(missing_ok=True)

@@ -1,0 +1,43 @@
+"""``spdpose export``: turn checkpoints into self-describing ONNX model files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from spdpose.commands.common import stderr_console, user_errors
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``export`` command group to the application."""
+    export = typer.Typer(help="Export checkpoints to ONNX model files.", no_args_is_help=True)
+    app.add_typer(export, name="export")
+
+    @export.command("deformnet")
+    def deformnet(
+        checkpoint: Path = typer.Argument(..., help="DeformNet checkpoint (.pth state_dict)."),
+        priors: Path = typer.Option(..., "--priors", help="Shape priors .npy (n_cat, nv, 3)."),
+        output: Path = typer.Option(..., "--output", "-o", help="The ONNX file to write."),
+        categories: str | None = typer.Option(
+            None, "--categories", help="Comma-separated category names in cat_id order "
+            "(default: bottle,bowl,camera,can,laptop,mug)."),
+        name: str | None = typer.Option(None, "--name", help="Model name for result documents."),
+    ) -> None:
+        """Export a DeformNet checkpoint (official or spdpose's) with its priors, then verify
+        that onnxruntime matches PyTorch within 1e-4.
+        """
+        console = stderr_console()
+        with user_errors(console):
+            from spdpose.train import require_torch
+
+            require_torch()
+            from spdpose.train.export import VERIFY_TOLERANCE, export_checkpoint
+
+            cats = [c.strip() for c in categories.split(",")] if categories else None
+            report = export_checkpoint(checkpoint, priors, output, categories=cats, name=name)
+            console.print(
+                f"wrote {report.path} ({report.n_params / 1e6:.2f} M parameters); "
+                f"max |PyTorch - onnxruntime|: assignment {report.max_abs_diff_assign:.2e}, "
+                f"deformation {report.max_abs_diff_deltas:.2e} (limit {VERIFY_TOLERANCE:g})",
+                markup=False)

@@ -1,0 +1,201 @@
+"""Export a DeformNet checkpoint to a self-describing ONNX file and verify it.
+
+The checkpoint is loaded with ``torch.load(weights_only=True)``: tensors and plain containers
+only, never arbitrary pickled objects.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from spdpose.categories import CATEGORIES
+from spdpose.deformnet import INPUT_NAMES, OUTPUT_NAMES, contract_metadata
+from spdpose.errors import InputError
+from spdpose.outputs import umask_mode
+from spdpose.train import require_torch
+
+#: Largest allowed difference between PyTorch and onnxruntime outputs after export.
+VERIFY_TOLERANCE = 1e-4
+
+
+@dataclass(frozen=True)
+class ExportReport:
+    """What an export produced.
+
+    Attributes:
+        path: the ONNX file.
+        max_abs_diff_assign: largest |PyTorch - onnxruntime| of the assignment logits.
+        max_abs_diff_deltas: same for the deformations.
+        n_params: parameters of the network.
+    """
+
+    path: Path
+    max_abs_diff_assign: float
+    max_abs_diff_deltas: float
+    n_params: int
+
+
+def load_state_dict(path: str | Path) -> tuple[dict, dict]:
+    """Read a checkpoint: a plain ``state_dict`` (the official files) or a dict holding one under
+    ``state_dict``/``model``, beside optional ``config`` (a DeformNetConfig dict), ``crop_size``
+    and ``n_pts`` (spdpose's own checkpoints). A ``module.`` prefix is removed.
+
+    Returns:
+        (state_dict, the other entries: config / crop_size / n_pts when present).
+    """
+    torch = require_torch()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "checkpoint file not found")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for a bad or unsafe file
+        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise InputError(path, f"not a loadable weights-only checkpoint ({msg[:200]})") from None
+    if not isinstance(obj, dict):
+        raise InputError(path, f"checkpoint holds a {type(obj).__name__}, not a state_dict")
+    extras: dict = {}
+    for key in ("state_dict", "model"):
+        if isinstance(obj.get(key), dict):
+            extras = {k: obj[k] for k in ("config", "crop_size", "n_pts") if k in obj}
+            obj = obj[key]
+            break
+    if not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise InputError(path, "checkpoint is not a state_dict of tensors")
+    if obj and all(k.startswith("module.") for k in obj):
+        obj = {k[len("module."):]: v for k, v in obj.items()}
+    return obj, extras
+
+
+def check_state_dict(state: dict, expected: dict[str, tuple[int, ...]], source: Path) -> None:
+    """Raise InputError listing the first mismatching keys or shapes."""
+    problems = []
+    for k in expected:
+        if k not in state:
+            problems.append(f"missing {k}")
+        elif tuple(state[k].shape) != expected[k]:
+            problems.append(f"{k} has shape {tuple(state[k].shape)}, expected {expected[k]}")
+    problems += [f"unexpected {k}" for k in state if k not in expected]
+    if problems:
+        more = f" (+{len(problems) - 4} more)" if len(problems) > 4 else ""
+        raise InputError(source, "checkpoint does not fit the DeformNet: "
+                         + "; ".join(problems[:4]) + more)
+
+
+def load_priors(path: str | Path, n_cat: int, nv: int) -> np.ndarray:
+    """Shape priors (n_cat, nv, 3) from a .npy file (never unpickled)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "priors file not found")
+    try:
+        priors = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise InputError(path, f"not a readable .npy array ({err})") from None
+    if priors.shape != (n_cat, nv, 3):
+        raise InputError(path, f"priors have shape {priors.shape}, expected ({n_cat}, {nv}, 3)")
+    if not np.isfinite(priors).all():
+        raise InputError(path, "priors hold NaN or infinite values")
+    return priors.astype(np.float32)
+
+
+def random_inputs(batch: int, n_pts: int, crop: int, nv: int, n_cat: int, seed: int = 0):
+    """Plausible random network inputs (numpy), for verification and benchmarks."""
+    rng = np.random.default_rng(seed)
+    points = (rng.normal(0, 0.05, (batch, n_pts, 3)) + [0.0, 0.0, 0.8]).astype(np.float32)
+    img = rng.normal(0, 1, (batch, 3, crop, crop)).astype(np.float32)
+    choose = rng.integers(0, crop * crop, (batch, n_pts)).astype(np.int64)
+    cat_id = (np.arange(batch) % n_cat).astype(np.int64)
+    prior = rng.uniform(-0.4, 0.4, (batch, nv, 3)).astype(np.float32)
+    return points, img, choose, cat_id, prior
+
+
+def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list[str],
+                   crop_size: int = 192, n_pts: int = 1024, name: str = "deformnet",
+                   description: str = "", opset: int = 17,
+                   extra_metadata: dict[str, str] | None = None) -> ExportReport:
+    """Export a DeformNet module, add the contract metadata, verify against PyTorch, and move
+    the file into place only when it passes (|difference| <= VERIFY_TOLERANCE).
+    """
+    torch = require_torch()
+    import onnx
+    import onnxruntime as ort
+
+    out = Path(out)
+    net = net.eval()
+    nv = priors.shape[1]
+    example = random_inputs(2, n_pts, crop_size, nv, len(categories))
+    tensors = tuple(torch.from_numpy(a) for a in example)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",
+                                    dir=out.parent if out.parent.exists() else None)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            # The TorchScript exporter warns about its own deprecation and about indexing
+            # patterns it handles correctly; the verification below is the real check.
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                net, tensors, str(tmp), input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES),
+                dynamic_axes={k: {0: "B"} for k in (*INPUT_NAMES, *OUTPUT_NAMES)},
+                opset_version=opset, dynamo=False)
+        model = onnx.load(str(tmp))
+        meta = contract_metadata(categories, priors, crop_size=crop_size, n_pts=n_pts, name=name,
+                                 description=description)
+        meta.update(extra_metadata or {})
+        del model.metadata_props[:]
+        for k, v in meta.items():
+            model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+        onnx.save(model, str(tmp))
+        # Verify on fresh inputs with a batch size other than the export's (dynamic batch).
+        check = random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1)
+        with torch.no_grad():
+            ref = [t.numpy() for t in net(*(torch.from_numpy(a) for a in check))]
+        session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+        got = session.run(list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, check, strict=True)))
+        diff_a = float(np.abs(got[0] - ref[0]).max())
+        diff_d = float(np.abs(got[1] - ref[1]).max())
+        if max(diff_a, diff_d) > VERIFY_TOLERANCE:
+            raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
+                             f"{max(diff_a, diff_d):.3g} (> {VERIFY_TOLERANCE:g})")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.chmod(tmp, umask_mode())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    n_params = sum(int(p.numel()) for p in net.parameters())
+    return ExportReport(out, diff_a, diff_d, n_params)
+
+
+def export_checkpoint(checkpoint: str | Path, priors_path: str | Path, out: str | Path, *,
+                      categories: list[str] | None = None, name: str | None = None) -> ExportReport:
+    """``spdpose export deformnet``: checkpoint + priors -> verified ONNX file."""
+    from spdpose.train.network import DeformNet, DeformNetConfig
+
+    checkpoint = Path(checkpoint)
+    state, extras = load_state_dict(checkpoint)
+    try:
+        cfg = DeformNetConfig.from_dict(extras["config"]) if "config" in extras else DeformNetConfig()
+    except (TypeError, AttributeError) as err:
+        raise InputError(checkpoint, f"checkpoint config is not a DeformNet config ({err})") from None
+    categories = list(categories or CATEGORIES[: cfg.n_cat])
+    if len(categories) != cfg.n_cat:
+        raise InputError("--categories", f"{len(categories)} categories given, the network has "
+                         f"{cfg.n_cat}")
+    net = DeformNet(cfg)
+    check_state_dict(state, {k: tuple(v.shape) for k, v in net.state_dict().items()}, checkpoint)
+    net.load_state_dict(state, strict=True)
+    priors = load_priors(priors_path, cfg.n_cat, cfg.nv_prior)
+    return export_network(
+        net, priors, out, categories=categories, crop_size=int(extras.get("crop_size", 192)),
+        n_pts=int(extras.get("n_pts", 1024)),
+        name=name or checkpoint.stem,
+        description=f"exported from {checkpoint.name} with priors {Path(priors_path).name}",
+        extra_metadata={"spdpose.network_config": json.dumps(cfg.to_dict())})

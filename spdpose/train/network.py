@@ -1,0 +1,228 @@
+"""DeformNet in PyTorch with the official module names and shapes, and width parameters.
+
+With the default :class:`DeformNetConfig`, ``DeformNet(cfg).state_dict()`` has exactly the keys
+and shapes of the authors' released checkpoints (reference-facts.md), so those load with
+``strict=True``. Smaller configurations build the project's lighter models from the same code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F  # noqa: N812 - the usual alias
+
+
+@dataclass(frozen=True)
+class DeformNetConfig:
+    """Sizes of a DeformNet. The defaults are the official network's.
+
+    Attributes:
+        n_cat: categories (rows of the last assignment / deformation layers per category).
+        nv_prior: points per shape prior.
+        stem: channels of the backbone's first 7x7 convolution.
+        widths: channels of backbone layers 1..4.
+        blocks: residual blocks per backbone layer.
+        bins: pyramid pooling bins.
+        psp_reduction: channels of each pyramid stage (official: widths[3] // len(bins)).
+        up: channels after the three upsampling stages.
+        psp_out: channels of the per-pixel colour embedding.
+        color: instance colour feature width.
+        geometry: widths of the instance geometry MLP.
+        inst_global: widths of the instance global MLP (last one: global feature size).
+        cat_local: widths of the category local MLP.
+        cat_global: widths of the category global MLP.
+        head: hidden widths of the assignment and deformation heads.
+    """
+
+    n_cat: int = 6
+    nv_prior: int = 1024
+    stem: int = 64
+    widths: tuple[int, int, int, int] = (64, 128, 256, 512)
+    blocks: tuple[int, int, int, int] = (2, 2, 2, 2)
+    bins: tuple[int, ...] = (1, 2, 3, 6)
+    psp_reduction: int = 128
+    up: tuple[int, int, int] = (256, 64, 64)
+    psp_out: int = 32
+    color: int = 64
+    geometry: tuple[int, ...] = (64, 64, 64)
+    inst_global: tuple[int, ...] = (128, 1024)
+    cat_local: tuple[int, ...] = (64, 64, 64)
+    cat_global: tuple[int, ...] = (128, 1024)
+    head: tuple[int, int] = (512, 256)
+
+    def to_dict(self) -> dict:
+        """Plain dict (for checkpoints and model metadata)."""
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> DeformNetConfig:
+        """Inverse of :meth:`to_dict` (lists become tuples)."""
+        return DeformNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block without BatchNorm: conv3x3, ReLU, conv3x3, + shortcut, ReLU."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int = 1, dilation: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c_in, c_out, 3, stride, padding=dilation, dilation=dilation,
+                               bias=False)
+        self.conv2 = nn.Conv2d(c_out, c_out, 3, 1, padding=dilation, dilation=dilation, bias=False)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = (nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False))
+                           if stride != 1 or c_in != c_out else None)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        shortcut = x if self.downsample is None else self.downsample(x)
+        return self.relu(self.conv2(self.relu(self.conv1(x))) + shortcut)
+
+
+class Backbone(nn.Module):
+    """ResNet-18-like feature extractor of output stride 8 (layers 3 and 4 dilated)."""
+
+    def __init__(self, cfg: DeformNetConfig):
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, cfg.stem, 7, 2, padding=3, bias=False)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, padding=1)
+        c = cfg.stem
+        # (stride, dilation of the blocks after the first): the first block of every layer
+        # keeps dilation 1, as in the reference.
+        plan = [(1, 1), (2, 1), (1, 2), (1, 4)]
+        for k, (width, n, (stride, dilation)) in enumerate(zip(cfg.widths, cfg.blocks, plan,
+                                                                strict=True)):
+            blocks = [BasicBlock(c, width, stride)]
+            blocks += [BasicBlock(width, width, dilation=dilation) for _ in range(n - 1)]
+            setattr(self, f"layer{k + 1}", nn.Sequential(*blocks))
+            c = width
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        x = self.maxpool(self.relu(self.conv1(x)))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+
+class PyramidPooling(nn.Module):
+    """Pool to each bin size, 1x1 conv + ReLU, upsample back; concatenated after the input."""
+
+    def __init__(self, c_in: int, reduction: int, bins: tuple[int, ...]):
+        super().__init__()
+        self.stages = nn.ModuleList(
+            nn.Sequential(nn.AdaptiveAvgPool2d(b), nn.Conv2d(c_in, reduction, 1, bias=False),
+                          nn.ReLU(inplace=True))
+            for b in bins
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        size = x.shape[2:]
+        pooled = [F.interpolate(s(x), size=size, mode="bilinear", align_corners=True)
+                  for s in self.stages]
+        return torch.cat([x, *pooled], dim=1)
+
+
+class Upsample(nn.Module):
+    """Bilinear x2 (align_corners), 3x3 conv with bias, PReLU."""
+
+    def __init__(self, c_in: int, c_out: int):
+        super().__init__()
+        self.conv = nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.PReLU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        return self.conv(F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=True))
+
+
+class PSPNet(nn.Module):
+    """The colour branch: per-pixel embeddings at the crop's resolution."""
+
+    def __init__(self, cfg: DeformNetConfig):
+        super().__init__()
+        self.feats = Backbone(cfg)
+        self.psp = PyramidPooling(cfg.widths[3], cfg.psp_reduction, cfg.bins)
+        self.drop = nn.Dropout2d(p=0.15)
+        c = cfg.widths[3] + cfg.psp_reduction * len(cfg.bins)
+        self.up_1 = Upsample(c, cfg.up[0])
+        self.up_2 = Upsample(cfg.up[0], cfg.up[1])
+        self.up_3 = Upsample(cfg.up[1], cfg.up[2])
+        self.final = nn.Conv2d(cfg.up[2], cfg.psp_out, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        p = self.drop(self.up_1(self.psp(self.feats(x))))
+        p = self.drop(self.up_2(p))
+        return self.final(self.up_3(p))
+
+
+def _mlp(c_in: int, widths: tuple[int, ...], *, last_relu: bool = True,
+         pool: bool = False) -> nn.Sequential:
+    """1x1 Conv1d layers with ReLU between (and after the last when ``last_relu``); keys
+    ``0, 2, 4, ...`` as in the reference.
+    """
+    layers: list[nn.Module] = []
+    for k, w in enumerate(widths):
+        layers.append(nn.Conv1d(c_in, w, 1))
+        if last_relu or k < len(widths) - 1:
+            layers.append(nn.ReLU())
+        c_in = w
+    if pool:
+        layers.append(nn.AdaptiveAvgPool1d(1))
+    return nn.Sequential(*layers)
+
+
+class DeformNet(nn.Module):
+    """Shape prior deformation network (Tian et al., ECCV 2020)."""
+
+    def __init__(self, cfg: DeformNetConfig | None = None):
+        super().__init__()
+        cfg = cfg or DeformNetConfig()
+        self.cfg = cfg
+        self.n_cat = cfg.n_cat
+        self.psp = PSPNet(cfg)
+        self.instance_color = _mlp(cfg.psp_out, (cfg.color,))
+        self.instance_geometry = _mlp(3, cfg.geometry)
+        local = cfg.geometry[-1] + cfg.color
+        self.instance_global = _mlp(local, cfg.inst_global, pool=True)
+        self.category_local = _mlp(3, cfg.cat_local)
+        self.category_global = _mlp(cfg.cat_local[-1], cfg.cat_global, pool=True)
+        self.assignment = _mlp(local + cfg.inst_global[-1] + cfg.cat_global[-1],
+                               (*cfg.head, cfg.n_cat * cfg.nv_prior), last_relu=False)
+        self.deformation = _mlp(cfg.cat_local[-1] + cfg.cat_global[-1] + cfg.inst_global[-1],
+                                (*cfg.head, cfg.n_cat * 3), last_relu=False)
+        # Small initial deformations, as the reference initialises them.
+        nn.init.normal_(self.deformation[-1].weight, 0.0, 1e-4)
+
+    def forward(self, points: torch.Tensor, img: torch.Tensor, choose: torch.Tensor,
+                cat_id: torch.Tensor, prior: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Assignment logits (B, n_pts, nv) and prior deformations (B, nv, 3).
+
+        Args:
+            points: (B, n_pts, 3) camera-frame metres.
+            img: (B, 3, H, W) normalised colour crop.
+            choose: (B, n_pts) int64 flat pixel indices into H x W.
+            cat_id: (B,) int64 category indices.
+            prior: (B, nv, 3) shape priors, NOCS units.
+        """
+        bs, n_pts = points.shape[0], points.shape[1]
+        nv = prior.shape[1]
+        geo = self.instance_geometry(points.transpose(1, 2))
+        emb = self.psp(img)
+        emb = emb.flatten(2)
+        emb = torch.gather(emb, 2, choose.unsqueeze(1).expand(-1, emb.shape[1], -1))
+        inst_local = torch.cat([geo, self.instance_color(emb)], dim=1)
+        inst_global = self.instance_global(inst_local)
+        cat_local = self.category_local(prior.transpose(1, 2))
+        cat_global = self.category_global(cat_local)
+        assign_feat = torch.cat([inst_local, inst_global.expand(-1, -1, n_pts),
+                                 cat_global.expand(-1, -1, n_pts)], dim=1)
+        assign = self.assignment(assign_feat).view(bs, self.n_cat, nv, n_pts)
+        deform_feat = torch.cat([cat_local, cat_global.expand(-1, -1, nv),
+                                 inst_global.expand(-1, -1, nv)], dim=1)
+        deltas = self.deformation(deform_feat).view(bs, self.n_cat, 3, nv)
+        rows = torch.arange(bs, device=points.device)
+        assign = assign[rows, cat_id].transpose(1, 2)
+        deltas = deltas[rows, cat_id].transpose(1, 2)
+        return assign, deltas
+
+
+def reference_key_shapes(cfg: DeformNetConfig | None = None) -> dict[str, tuple[int, ...]]:
+    """Parameter names and shapes of a configuration (the official ones by default)."""
+    return {k: tuple(v.shape) for k, v in DeformNet(cfg).state_dict().items()}
