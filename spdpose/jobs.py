@@ -13,6 +13,7 @@ from spdpose.nocs_files import companion_file, read_nocs_map
 from spdpose.outputs import OutputOptions, render_outputs
 from spdpose.pipeline import Predictor, load_frame
 from spdpose.results import FrameResult
+from spdpose.segment import OnnxSegmenter, load_detections
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,7 @@ class FrameFiles:
     Attributes:
         rgb, depth: colour and depth images.
         masks: instance-id PNG; meta / labels: its labels (one of the two).
+        detections: a detections file (Mask R-CNN result pickle or JSON) instead of masks.
         nocs_map: NOCS coordinate PNG to align instead of running a network.
     """
 
@@ -31,11 +33,16 @@ class FrameFiles:
     meta: Path | None = None
     labels: Path | None = None
     nocs_map: Path | None = None
+    detections: Path | None = None
 
     def with_companions(self) -> FrameFiles:
         """Fill in NOCS-style companions (``NNNN_mask.png``, ``NNNN_meta.txt``) that lie beside
-        an ``NNNN_color.png`` when masks or labels were not given.
+        an ``NNNN_color.png`` when masks or labels were not given (and no detections file).
         """
+        if self.detections is not None:
+            if self.masks is not None:
+                raise InputError(self.detections, "give either --detections or --masks, not both")
+            return self
         masks, meta = self.masks, self.meta
         if masks is None:
             masks = companion_file(self.rgb, "_mask.png")
@@ -51,14 +58,19 @@ class FrameFiles:
         """The optional input paths for the result document."""
         return {k: (str(v) if v is not None else None) for k, v in
                 (("masks", self.masks), ("meta", self.meta), ("labels", self.labels),
-                 ("nocs_map", self.nocs_map))}
+                 ("detections", self.detections), ("nocs_map", self.nocs_map))}
 
 
 def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsics, *,
                   intrinsics_source: str = "given", depth_scale: float = 1000.0, seed: int = 0,
-                  options: OutputOptions | None = None,
-                  timings: bool = True) -> tuple[FrameResult, dict[str, bytes]]:
-    """Read a frame, predict, and render its output files in memory.
+                  options: OutputOptions | None = None, timings: bool = True,
+                  segmenter: OnnxSegmenter | None = None, score_threshold: float = 0.5,
+                  max_objects: int | None = None) -> tuple[FrameResult, dict[str, bytes]]:
+    """Read a frame, detect or read its instances, predict, and render its output files in
+    memory.
+
+    Detections come from ``files.detections``, else from ``segmenter`` when ``files.masks`` is
+    not given, else from the mask files (NOCS-style companions included).
 
     Nothing is written: the caller stores the returned ``{file name: bytes}`` (the JSON last),
     e.g. with :func:`spdpose.outputs.write_files_atomically`.
@@ -67,17 +79,31 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
         The frame's result and its rendered files.
     """
     t0 = time.perf_counter()
-    files = files.with_companions()
+    use_segmenter = segmenter is not None and files.masks is None and files.detections is None
+    if not use_segmenter:
+        files = files.with_companions()
     frame = load_frame(files.rgb, files.depth, intrinsics, depth_scale=depth_scale,
                        intrinsics_source=intrinsics_source)
-    detections = detections_from_files(files.masks, (frame.height, frame.width),
-                                       meta_path=files.meta, labels_path=files.labels)
+    size = (frame.height, frame.width)
     coords = read_nocs_map(files.nocs_map) if files.nocs_map is not None else None
     t1 = time.perf_counter()
+    if use_segmenter:
+        detections = segmenter.detect(frame.rgb, score_threshold=score_threshold,
+                                      max_objects=max_objects)
+    elif files.detections is not None:
+        detections = load_detections(files.detections, size, score_threshold=score_threshold,
+                                     max_objects=max_objects)
+    else:
+        detections = detections_from_files(files.masks, size, meta_path=files.meta,
+                                           labels_path=files.labels)
+    t2 = time.perf_counter()
     result = predictor.predict(frame, detections, seed=seed, nocs_map=coords,
                                inputs=files.record())
-    t2 = time.perf_counter()
-    stages = {"read": 1e3 * (t1 - t0), **result.timings_ms, "total": 1e3 * (t2 - t0)}
+    if use_segmenter:
+        result.inputs["segmenter"] = segmenter.info()
+    t3 = time.perf_counter()
+    stages = {"read": 1e3 * (t1 - t0), "detect": 1e3 * (t2 - t1), **result.timings_ms,
+              "total": 1e3 * (t3 - t0)}
     result.timings_ms = stages if timings else None
     rendered = render_outputs(result, options or OutputOptions(), frame.rgb, frame.intrinsics)
     return result, rendered

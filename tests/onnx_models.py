@@ -3,6 +3,7 @@ tiny network for independent checks."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -123,3 +124,64 @@ def tiny_forward_numpy(points, img, choose, cat_id, nv: int = 64):
         out_nocs.append(a @ shape)
         out_shape.append(shape)
     return np.stack(out_nocs), np.stack(out_shape)
+
+
+def build_colour_segmenter(path: Path, reds: list[int], boxes_xyxy: list[list[float]],
+                           labels: list[int], scores: list[float], label_map: dict,
+                           height: int, width: int, *, kind: str = "segmenter") -> Path:
+    """A segmenter-contract model whose k-th mask is the pixels of colour (reds[k], 200, 90) in
+    the input image; boxes, labels and scores are constants."""
+    f32 = TensorProto.FLOAT
+    n = len(reds)
+    inits = [
+        numpy_helper.from_array(np.array(reds, np.float32).reshape(n, 1, 1) / 255.0, "reds"),
+        numpy_helper.from_array(np.array([0.5 / 255.0], np.float32), "tol"),
+        numpy_helper.from_array(np.array([200.0 / 255.0], np.float32), "green"),
+        numpy_helper.from_array(np.array(boxes_xyxy, np.float32), "boxes_c"),
+        numpy_helper.from_array(np.array(labels, np.int64), "labels_c"),
+        numpy_helper.from_array(np.array(scores, np.float32), "scores_c"),
+        numpy_helper.from_array(np.array([0], np.int64), "i0"),
+        numpy_helper.from_array(np.array([1], np.int64), "i1"),
+        numpy_helper.from_array(np.array([2], np.int64), "i2"),
+        numpy_helper.from_array(np.array([3], np.int64), "i3"),
+        numpy_helper.from_array(np.array([90.0 / 255.0], np.float32), "blue"),
+        numpy_helper.from_array(np.array([n, 1, height, width], np.int64), "mshape"),
+    ]
+    nodes = [
+        helper.make_node("Slice", ["image", "i0", "i1", "i0"], ["r"]),
+        helper.make_node("Slice", ["image", "i1", "i2", "i0"], ["g"]),
+        helper.make_node("Sub", ["r", "reds"], ["dr"]),
+        helper.make_node("Abs", ["dr"], ["adr"]),
+        helper.make_node("Less", ["adr", "tol"], ["rmatch"]),
+        helper.make_node("Sub", ["g", "green"], ["dg"]),
+        helper.make_node("Abs", ["dg"], ["adg"]),
+        helper.make_node("Less", ["adg", "tol"], ["gmatch"]),
+        helper.make_node("Slice", ["image", "i2", "i3", "i0"], ["b"]),
+        helper.make_node("Sub", ["b", "blue"], ["db"]),
+        helper.make_node("Abs", ["db"], ["adb"]),
+        helper.make_node("Less", ["adb", "tol"], ["bmatch"]),
+        helper.make_node("And", ["rmatch", "gmatch"], ["rg"]),
+        helper.make_node("And", ["rg", "bmatch"], ["both"]),
+        helper.make_node("Cast", ["both"], ["mflat"], to=f32),
+        helper.make_node("Reshape", ["mflat", "mshape"], ["masks"]),
+        helper.make_node("Identity", ["boxes_c"], ["boxes"]),
+        helper.make_node("Identity", ["labels_c"], ["labels"]),
+        helper.make_node("Identity", ["scores_c"], ["scores"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "colour_segmenter",
+        [helper.make_tensor_value_info("image", f32, [3, height, width])],
+        [helper.make_tensor_value_info("boxes", f32, [n, 4]),
+         helper.make_tensor_value_info("labels", TensorProto.INT64, [n]),
+         helper.make_tensor_value_info("scores", f32, [n]),
+         helper.make_tensor_value_info("masks", f32, [n, 1, height, width])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    model.ir_version = 8
+    meta = {"spdpose.kind": kind, "spdpose.contract": "1", "spdpose.name": "colour-test",
+            "spdpose.format": "maskrcnn", "spdpose.label_map": json.dumps(label_map),
+            "spdpose.mask_threshold": "0.5"}
+    for k, v in meta.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path

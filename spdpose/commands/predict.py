@@ -52,6 +52,15 @@ def register(app: typer.Typer) -> None:
             None, "--meta", help="NOCS _meta.txt: instance_id class_id [synset] model_id."),
         labels: Path | None = typer.Option(
             None, "--labels", help="JSON mapping instance id to category (or {category, score})."),
+        detections: Path | None = typer.Option(
+            None, "--detections", help="Detections file: NOCS/SPD Mask R-CNN result pickle "
+            "(rois, class_ids, scores, masks) or spdpose detections JSON."),
+        segmenter: Path | None = typer.Option(
+            None, "--segmenter", help="Instance segmenter ONNX (used when no masks are given)."),
+        score_threshold: float = typer.Option(
+            0.5, "--score-threshold", help="Minimum detection score (segmenter, detections)."),
+        max_objects: int | None = typer.Option(
+            None, "--max-objects", help="Keep at most this many detections, best first."),
         model: Path | None = typer.Option(None, "--model", "-m", help="DeformNet ONNX file."),
         nocs_map: Path | None = typer.Option(
             None, "--nocs-map", help="Align this NOCS coordinate PNG instead of running a "
@@ -75,6 +84,7 @@ def register(app: typer.Typer) -> None:
         from spdpose.jobs import FrameFiles, predict_files
         from spdpose.outputs import OutputOptions, write_files_atomically
         from spdpose.pipeline import Predictor
+        from spdpose.segment import OnnxSegmenter
 
         console = stderr_console(quiet)
         with user_errors(console):
@@ -93,20 +103,29 @@ def register(app: typer.Typer) -> None:
             to_folder = output not in (None, "-")
             if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")
-            files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map).with_companions()
-            if masks is None:
-                console.print(f"using masks {files.masks}"
-                              + (f" and meta {files.meta}" if files.meta else ""), markup=False)
+            if max_objects is not None and max_objects < 1:
+                raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
+            if not 0.0 <= score_threshold <= 1.0:
+                raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")
+            files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map, detections)
+            if segmenter is None or masks is not None or detections is not None:
+                files = files.with_companions()
+                if masks is None and detections is None:
+                    console.print(f"using masks {files.masks}"
+                                  + (f" and meta {files.meta}" if files.meta else ""),
+                                  markup=False)
             intr, source = resolve_intrinsics(rgb, intrinsics, camera, fx, fy, cx, cy)
             t0 = time.perf_counter()
             predictor = Predictor(model if nocs_map is None else None, threads=threads,
                                   max_window=max_window)
+            seg = OnnxSegmenter(segmenter, threads=threads) if segmenter is not None else None
             load_ms = 1e3 * (time.perf_counter() - t0)
             options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
                                     overlay=overlay and to_folder)
             result, rendered = predict_files(
                 predictor, files, intr, intrinsics_source=source, depth_scale=depth_scale,
-                seed=seed, options=options, timings=timings)
+                seed=seed, options=options, timings=timings, segmenter=seg,
+                score_threshold=score_threshold, max_objects=max_objects)
             if timings:
                 console.print(f"model load {load_ms:.0f} ms, frame {result.timings_ms['total']:.0f} ms",
                               markup=False)

@@ -1,0 +1,136 @@
+"""Detections from a segmenter-contract ONNX model, from pickles and from JSON files."""
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from spdpose.errors import InputError
+from spdpose.nocs_files import read_instance_mask
+from spdpose.preprocess import mask_bbox
+from spdpose.segment import OnnxSegmenter, load_detections, rle_decode, rle_encode
+
+from .cli_runner import run_cli
+from .onnx_models import build_colour_segmenter
+
+
+def test_rle_round_trip_and_hand_example():
+    # 3x2 mask, column-major: col0 = [0,1,1], col1 = [1,0,0] -> runs 1 bg, 3 fg, 2 bg
+    m = np.array([[0, 1], [1, 0], [1, 0]], bool)
+    assert rle_encode(m) == {"size": [3, 2], "counts": [1, 3, 2]}
+    np.testing.assert_array_equal(rle_decode([3, 2], [1, 3, 2]), m)
+    full = np.ones((2, 2), bool)
+    assert rle_encode(full)["counts"] == [0, 4]
+    rng = np.random.default_rng(0)
+    r = rng.random((7, 9)) > 0.5
+    np.testing.assert_array_equal(rle_decode(**rle_encode(r)), r)
+    with pytest.raises(ValueError):
+        rle_decode([2, 2], [1, 2])
+
+
+@pytest.fixture(scope="module")
+def scene_segmenter(box_scene, tmp_path_factory):
+    ids = read_instance_mask(box_scene["mask"])
+    boxes = []
+    for k in range(1, 5):
+        y1, x1, y2, x2 = mask_bbox(ids == k)
+        boxes.append([x1, y1, x2, y2])
+    path = tmp_path_factory.mktemp("seg") / "seg.onnx"
+    # labels: 5 laptop, 6 mug, 4 can, 99 unmapped (dropped although it scores best)
+    build_colour_segmenter(path, [40, 80, 120, 160], boxes, [5, 6, 4, 99], [0.95, 0.9, 0.8, 0.99],
+                           {"4": "can", "5": "laptop", "6": "mug"}, 480, 640)
+    return path
+
+
+def test_segmenter_detections(box_scene, scene_segmenter):
+    from spdpose.images import read_rgb
+
+    seg = OnnxSegmenter(scene_segmenter)
+    dets = seg.detect(read_rgb(box_scene["rgb"]), score_threshold=0.5)
+    ids = read_instance_mask(box_scene["mask"])
+    assert [(d.instance_id, d.category, d.score) for d in dets] == [
+        (1, "laptop", pytest.approx(0.95)), (2, "mug", pytest.approx(0.9)),
+        (3, "can", pytest.approx(0.8))]
+    for d in dets:
+        np.testing.assert_array_equal(d.mask, ids == d.instance_id)
+        assert d.bbox == mask_bbox(ids == d.instance_id)
+    assert len(seg.detect(read_rgb(box_scene["rgb"]), score_threshold=0.85)) == 2
+    assert len(seg.detect(read_rgb(box_scene["rgb"]), max_objects=1)) == 1
+
+
+def test_predict_with_segmenter_equals_predict_with_masks(box_scene, scene_segmenter, tiny_model,
+                                                         tmp_path):
+    common = ["--model", tiny_model, "-o", "-", "--no-timings", "--seed", "2"]
+    with_seg = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--segmenter",
+                       scene_segmenter, *common)
+    assert with_seg.exit_code == 0, with_seg.stderr
+    a = json.loads(with_seg.stdout)
+    assert a["inputs"]["segmenter"]["name"] == "colour-test"
+    # the same three instances from the mask file (instance 4 marked background)
+    meta = tmp_path / "meta.txt"
+    meta.write_text("1 5 a\n2 6 b\n3 4 c\n4 0 d\n")
+    with_masks = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--masks",
+                         box_scene["mask"], "--meta", meta, *common)
+    b = json.loads(with_masks.stdout)
+    assert [o["instance_id"] for o in a["objects"]] == [1, 2, 3]
+    for x, y in zip(a["objects"], b["objects"], strict=True):
+        for key in ("category", "bbox", "n_points", "status", "sRT", "nocs_size"):
+            assert x[key] == y[key], key
+
+
+def test_detections_pickle_and_json(box_scene, tmp_path):
+    ids = read_instance_mask(box_scene["mask"])
+    masks = np.stack([ids == k for k in (1, 2)], axis=2)
+    rois = np.array([mask_bbox(ids == k) for k in (1, 2)])
+    pkl = tmp_path / "results_0000.pkl"
+    pkl.write_bytes(pickle.dumps({"rois": rois, "class_ids": np.array([5, 6]),
+                                  "scores": np.array([0.9, 0.4], np.float32), "masks": masks}))
+    dets = load_detections(pkl, (480, 640), score_threshold=0.5)
+    assert [(d.category, d.bbox) for d in dets] == [("laptop", tuple(rois[0]))]
+    js = tmp_path / "dets.json"
+    js.write_text(json.dumps({"detections": [
+        {"category": "mug", "score": 0.7, "mask": rle_encode(ids == 2)},
+        {"category": "laptop", "score": 0.9, "bbox": [1, 2, 30, 40], "mask": rle_encode(ids == 1)},
+    ]}))
+    dets = load_detections(js, (480, 640))
+    assert [d.category for d in dets] == ["laptop", "mug"]
+    assert dets[0].bbox == (2, 1, 40, 30) and dets[1].bbox == mask_bbox(ids == 2)
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--detections", pkl,
+                  "--nocs-map", box_scene["coord"], "-o", "-", "--score-threshold", "0.3")
+    assert res.exit_code == 0, res.stderr
+    assert [o["category"] for o in json.loads(res.stdout)["objects"]] == ["laptop", "mug"]
+
+
+class _Evil:
+    def __reduce__(self):
+        import os
+        return (os.system, ("echo pwned > /dev/null",))
+
+
+def test_detections_pickle_cannot_run_code(tmp_path):
+    p = tmp_path / "evil.pkl"
+    p.write_bytes(pickle.dumps({"rois": _Evil()}))
+    with pytest.raises(InputError, match="refusing to unpickle posix.system"):
+        load_detections(p, (4, 4))
+
+
+@pytest.mark.parametrize("doc, message", [
+    ({"detections": [{"category": "teapot", "mask": {"size": [480, 640], "counts": [307200]}}]},
+     "unknown category 'teapot'"),
+    ({"detections": [{"category": "mug"}]}, "needs a 'mask'"),
+    ({"detections": [{"category": "mug", "mask": {"size": [4, 4], "counts": [16]}}]},
+     "mask is 4x4"),
+    ({"x": 1}, "expected"),
+])
+def test_bad_detections_json(tmp_path, doc, message):
+    p = tmp_path / "d.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=message):
+        load_detections(p, (480, 640))
+
+
+def test_wrong_kind_of_model_for_segmenter(tiny_model, box_scene):
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--segmenter", tiny_model,
+                  "--nocs-map", box_scene["coord"])
+    assert res.exit_code == 2 and "not a segmenter: it is an spdpose 'deformnet' model" in res.stderr
