@@ -41,3 +41,30 @@ def register(app: typer.Typer) -> None:
                 f"max |PyTorch - onnxruntime|: assignment {report.max_abs_diff_assign:.2e}, "
                 f"deformation {report.max_abs_diff_deltas:.2e} (limit {VERIFY_TOLERANCE:g})",
                 markup=False)
+
+    @export.command("maskrcnn")
+    def maskrcnn(
+        weights: Path = typer.Argument(..., help="torchvision Mask R-CNN checkpoint (.pth)."),
+        output: Path = typer.Option(..., "--output", "-o", help="The ONNX file to write."),
+        num_classes: int | None = typer.Option(
+            None, "--num-classes", help="Classes incl. background (7 for the six categories)."),
+        coco: bool = typer.Option(
+            False, "--coco", help="COCO-trained model: bottle, bowl, cup (as mug), laptop."),
+        min_size: int = typer.Option(800, "--min-size", help="Internal resize, shorter side, px."),
+        max_size: int = typer.Option(1333, "--max-size", help="Internal resize, longer side, px."),
+    ) -> None:
+        """Export a torchvision Mask R-CNN (v1 or v2) as an spdpose segmenter and verify it."""
+        console = stderr_console()
+        with user_errors(console):
+            from spdpose.train import require_torch
+
+            require_torch()
+            from spdpose.train.maskrcnn import export_maskrcnn
+
+            rep = export_maskrcnn(weights, output, coco=coco, num_classes=num_classes,
+                                  min_size=min_size, max_size=max_size)
+            cats = ", ".join(f"{k}->{v}" for k, v in rep.label_map.items())
+            console.print(f"wrote {rep.path} ({rep.variant}, {rep.num_classes} classes; labels "
+                          f"{cats}); verification on {rep.n_detections} detections, PyTorch vs "
+                          f"onnxruntime: {rep.differences}", markup=False)
+
