@@ -21,7 +21,7 @@ def _version(value: bool) -> None:
 
 def build_app() -> typer.Typer:
     """Assemble the Typer application from the command modules."""
-    from spdpose.commands import export, predict
+    from spdpose.commands import batch, evaluate, export, models, predict, synth
 
     app = typer.Typer(
         name="spdpose",
@@ -39,7 +39,7 @@ def build_app() -> typer.Typer:
     ) -> None:
         """Category-level 6D pose, size and shape from RGB-D (Shape Prior Deformation)."""
 
-    for module in (predict, export):
+    for module in (predict, batch, evaluate, synth, export, models):
         module.register(app)
     return app
 

@@ -170,3 +170,13 @@ def test_pickle_that_runs_code_is_refused(tmp_path):
     res = run_cli("export", "deformnet", bad, "--priors", bad, "-o", tmp_path / "x.onnx")
     assert res.exit_code == 2
     assert "not a loadable weights-only checkpoint" in res.stderr
+
+
+def test_models_reports_the_official_compute(exported):
+    from spdpose.model_info import inspect_model
+
+    info = inspect_model(exported["onnx"])
+    assert info.gflop == pytest.approx(38.9, abs=0.05)  # reference-facts.md
+    # the exporter shares equal initialisers (the three PReLU slopes start equal)
+    n = sum(p.numel() for p in exported["net"].parameters())
+    assert n - 2 <= info.n_params <= n

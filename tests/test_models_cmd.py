@@ -1,0 +1,39 @@
+import json
+
+import pytest
+
+from spdpose.errors import InputError
+from spdpose.model_info import inspect_model
+
+from .cli_runner import run_cli
+
+
+def test_tiny_model_facts(tiny_model):
+    info = inspect_model(tiny_model)
+    assert info.kind == "deformnet" and info.name == "tiny-test" and info.opset == 18
+    assert info.sizes == {"crop_size": 32, "n_pts": 128, "nv_prior": 64}
+    # one MatMul (1, 128, 3) x (1, 3, 64): 128 * 64 * 3 multiply-adds
+    assert info.gflop == pytest.approx(2 * 128 * 64 * 3 / 1e9)
+    # the deformation table D (6 x 64 x 3) plus 11 scalars and small index constants
+    assert 6 * 64 * 3 <= info.n_params < 6 * 64 * 3 + 20
+    assert "<" in info.metadata["spdpose.priors"]  # bulky entries are summarised
+
+
+def test_models_command(tiny_model):
+    res = run_cli("models", tiny_model, "--json")
+    assert res.exit_code == 0
+    doc = json.loads(res.stdout)[0]
+    assert doc["kind"] == "deformnet" and doc["categories"][0] == "bottle"
+    res = run_cli("models", tiny_model)
+    assert res.exit_code == 0 and "GFLOP per instance" in res.stdout
+    res = run_cli("models")
+    assert res.exit_code == 0
+
+
+def test_not_a_model(tmp_path):
+    p = tmp_path / "x.onnx"
+    p.write_bytes(b"\x00garbage")
+    with pytest.raises(InputError, match="not an ONNX model"):
+        inspect_model(p)
+    res = run_cli("models", p)
+    assert res.exit_code == 2 and str(p) in res.stderr
