@@ -47,7 +47,8 @@ class ModelInfo:
 
 def _dims(value_info) -> list[int] | None:
     """Static dims; an unknown leading dim is the batch and counts as 1 (shape inference loses
-    it after data-dependent ops such as Gather)."""
+    it after data-dependent ops such as Gather).
+    """
     dims = []
     for k, d in enumerate(value_info.type.tensor_type.shape.dim):
         if d.HasField("dim_value"):
@@ -61,7 +62,8 @@ def _dims(value_info) -> list[int] | None:
 
 def count_flops(model, fixed_dims: dict[str, int] | None = None) -> float | None:
     """2 x multiply-adds of Conv, ConvTranspose, MatMul and Gemm nodes, with every symbolic
-    input dimension set to 1 (or to ``fixed_dims[name]``). None when a shape stays unknown."""
+    input dimension set to 1 (or to ``fixed_dims[name]``). None when a shape stays unknown.
+    """
     import onnx
     from onnx import shape_inference
 
