@@ -40,7 +40,8 @@ class Mesh:
                     scale: float | np.ndarray = 1.0) -> Mesh:
         """``scale * rotation @ v + translation`` for every vertex (scale may be per axis,
         applied before the rotation). A transform with negative determinant flips the winding
-        back so the mesh stays outward-oriented."""
+        back so the mesh stays outward-oriented.
+        """
         s = np.broadcast_to(np.asarray(scale, np.float64), (3,))
         v = (self.vertices * s) @ np.asarray(rotation, np.float64).T
         if translation is not None:
@@ -205,6 +206,47 @@ def rounded_box(size: np.ndarray, radius: float, segments: int = 24) -> Mesh:
     return _prism(ring, -sy, sy)
 
 
+def superellipsoid(size: np.ndarray, exponent: float, subdivisions: int = 8) -> Mesh:
+    """A rounded box ``|x/a|^p + |y/b|^p + |z/c|^p = 1``, smooth-shaded.
+
+    Built from a subdivided cube projected onto the surface, so every face is gently curved
+    (exponent 3: the face centres bulge about 4 % of the half-size).
+
+    Args:
+        size: (3,) full extents; exponent: p > 2 (larger is boxier);
+        subdivisions: grid cells per cube edge.
+    """
+    n = int(subdivisions)
+    index: dict[tuple[int, int, int], int] = {}
+    verts: list[tuple[int, int, int]] = []
+    tris: list[tuple[int, int, int]] = []
+
+    def vid(key: tuple[int, int, int]) -> int:
+        if key not in index:
+            index[key] = len(verts)
+            verts.append(key)
+        return index[key]
+
+    for a in range(3):
+        for side in (0, n):
+            b, c = (a + 1) % 3, (a + 2) % 3
+            if side == 0:
+                b, c = c, b
+            for i in range(n):
+                for j in range(n):
+                    corners = []
+                    for di, dj in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                        key = [0, 0, 0]
+                        key[a], key[b], key[c] = side, i + di, j + dj
+                        corners.append(vid((key[0], key[1], key[2])))
+                    tris.append((corners[0], corners[1], corners[2]))
+                    tris.append((corners[0], corners[2], corners[3]))
+    q = np.array(verts, np.float64) / n * 2.0 - 1.0
+    r = (np.abs(q) ** exponent).sum(axis=1) ** (1.0 / exponent)
+    v = q / r[:, None] * (np.asarray(size, np.float64) / 2.0)
+    return _orient_outward(v, np.array(tris, np.int64), False)
+
+
 def _prism(ring: np.ndarray, y0: float, y1: float) -> Mesh:
     """Closed prism of a convex (x, z) ring between heights y0 < y1, with micro-bevelled caps."""
     n = ring.shape[0]
@@ -282,9 +324,10 @@ def vertex_normals(mesh: Mesh) -> np.ndarray:
     """(V, 3) float64 unit area-weighted vertex normals."""
     v = mesh.vertices[mesh.triangles]
     fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])  # length = 2 * area
-    vn = np.zeros_like(mesh.vertices)
-    for j in range(3):
-        np.add.at(vn, mesh.triangles[:, j], fn)
+    nv = mesh.vertices.shape[0]
+    idx = mesh.triangles.reshape(-1)
+    vn = np.stack([np.bincount(idx, np.repeat(fn[:, c], 3), minlength=nv) for c in range(3)],
+                  axis=1)
     norm = np.linalg.norm(vn, axis=1, keepdims=True)
     return vn / np.where(norm > 0, norm, 1.0)
 

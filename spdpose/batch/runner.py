@@ -1,0 +1,421 @@
+"""Running a batch on this machine: in-process (one worker) or with worker processes.
+
+Both engines share :class:`BatchRun` (admission of tasks, i.e. resume skips; recording of
+outcomes in the journal or on stdout; totals; progress) and a :class:`Feeder` thread that reads
+the task source (a discovered list, or stdin as it arrives), skips complete frames, warms the
+page cache with the next frames' files while the network runs, and hands tasks on through a
+bounded queue: memory stays bounded and no result is kept after it is recorded.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.text import Text
+
+from spdpose.batch import procpool
+from spdpose.batch.journal import Journal
+from spdpose.batch.summary import BatchStats
+from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig
+from spdpose.errors import InputError
+
+ENGINES = ("local", "ray")
+#: Tasks queued ahead per worker (read-ahead depth).
+READ_AHEAD = 2
+_POLL_S = 0.2
+_COMPANIONS = ("_mask.png", "_meta.txt", "_coord.png")
+
+
+def available_cores() -> int:
+    """CPU cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def threads_per_worker(workers: int, threads: int = 0) -> int:
+    """The onnxruntime intra-op threads of each worker: ``threads`` when given, else the cores
+    shared out (at least one each).
+    """
+    return threads if threads > 0 else max(1, available_cores() // max(1, workers))
+
+
+class _RateColumn(ProgressColumn):
+    """Frames per second of a progress task."""
+
+    def render(self, task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text("-- frames/s" if speed is None else f"{speed:.1f} frames/s")
+
+
+@dataclass
+class RunOptions:
+    """How a batch reports.
+
+    Attributes:
+        console: the stderr console (quiet with ``--quiet``).
+        journal: the output folder's journal; None when documents go to ``stdout``.
+        stdout: where JSON Lines go when there is no journal.
+        total: number of frames when known (folder input), for the progress bar.
+        progress: show a progress bar (only on a terminal and not quiet).
+    """
+
+    console: Console
+    journal: Journal | None = None
+    stdout: TextIO | None = None
+    total: int | None = None
+    progress: bool = False
+
+
+class BatchRun:
+    """The bookkeeping of one batch, shared by every engine; thread-safe."""
+
+    def __init__(self, options: RunOptions):
+        self.options = options
+        self.stats = BatchStats()
+        self._lock = threading.Lock()
+        self._progress: Progress | None = None
+        self._bar = None
+
+    @contextmanager
+    def reporting(self) -> Iterator[BatchRun]:
+        """Show the progress bar (when enabled) while the batch runs; stop the clock after."""
+        console = self.options.console
+        enabled = self.options.progress and console.is_terminal and not console.quiet
+        with Progress(TextColumn("frames"), BarColumn(), MofNCompleteColumn(), _RateColumn(),
+                      TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                      console=console, disable=not enabled, transient=False) as progress:
+            self._progress = progress
+            self._bar = progress.add_task("frames", total=self.options.total)
+            self.stats.started = time.perf_counter()
+            try:
+                yield self
+            finally:
+                self.stats.finished = time.perf_counter()
+                self._progress = None
+
+    def _advance(self) -> None:
+        if self._progress is not None:
+            self._progress.advance(self._bar)
+
+    def admit(self, task: FrameTask) -> bool:
+        """Whether the task must run; False (counted as skipped) when its output is complete."""
+        journal = self.options.journal
+        if journal is None or not journal.is_complete(task):
+            return True
+        with self._lock:
+            journal.skip(task)
+            self.stats.skipped += 1
+            self._advance()
+        return False
+
+    def finish(self, outcome: FrameOutcome) -> None:
+        """Record a finished frame: journal or stdout, totals, progress, an error line."""
+        with self._lock:
+            journal = self.options.journal
+            if journal is not None:
+                journal.record(outcome)
+            elif outcome.ok and self.options.stdout is not None:
+                self.options.stdout.write(outcome.line + "\n")
+                self.options.stdout.flush()
+            self.stats.add(outcome)
+            if not outcome.ok:
+                self.options.console.print(Text.assemble(("failed: ", "bold red"), outcome.error or ""),
+                                           soft_wrap=True)
+            self._advance()
+
+
+def warm_files(task: FrameTask) -> None:
+    """Read a frame's files once so that they are in the page cache when the worker decodes
+    them (read-ahead; errors are left for the worker to report).
+    """
+    rgb = Path(task.rgb)
+    paths = [rgb, Path(task.depth)]
+    stem = rgb.name
+    for tag in ("_color", "_rgb"):
+        if tag in stem:
+            prefix = stem[: stem.rindex(tag)]
+            paths += [rgb.with_name(prefix + suffix) for suffix in _COMPANIONS]
+            break
+    for path in paths:
+        try:
+            with open(path, "rb") as fh:
+                while fh.read(1 << 20):
+                    pass
+        except OSError:
+            pass
+
+
+class Feeder(threading.Thread):
+    """Reads tasks from a source, admits them (resume skips), warms their files and puts them
+    into a bounded queue, then ``None`` to mark the end. An error of the source is kept in
+    ``error`` and re-raised by the engine.
+
+    Args:
+        tasks: the task source (consumed lazily: stdin frames start before stdin closes).
+        run: the batch bookkeeping.
+        put: puts one item into the bounded queue; must honour ``timeout`` (raise queue.Full).
+        on_dispatch: called with each task just before it is queued.
+    """
+
+    def __init__(self, tasks: Iterable[FrameTask], run: BatchRun, put, on_dispatch=None):
+        super().__init__(name="spdpose-batch-feeder", daemon=True)
+        self.tasks = tasks
+        self.run_state = run
+        self.put = put
+        self.on_dispatch = on_dispatch
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+
+    def _put(self, item: Any) -> bool:
+        while not self.stop.is_set():
+            try:
+                self.put(item, timeout=_POLL_S)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def run(self) -> None:
+        """Feed every task, then the end marker."""
+        try:
+            for task in self.tasks:
+                if self.stop.is_set():
+                    return
+                if not self.run_state.admit(task):
+                    continue
+                if task.problem is None:
+                    warm_files(task)
+                if self.on_dispatch is not None:
+                    self.on_dispatch(task)
+                if not self._put(task):
+                    return
+        except BaseException as err:  # noqa: BLE001 - re-raised in the engine's thread
+            self.error = err
+        finally:
+            self.done.set()
+            self._put(None)
+
+
+def run_inline(tasks: Iterable[FrameTask], config: WorkConfig, run: BatchRun) -> None:
+    """One worker in this process, with the feeder reading ahead."""
+    from spdpose.batch.work import FrameWorker
+
+    worker = FrameWorker(config)
+    ahead: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
+    feeder = Feeder(tasks, run, ahead.put)
+    feeder.start()
+    try:
+        while True:
+            task = ahead.get()
+            if task is None:
+                break
+            run.finish(worker.process(task))
+    finally:
+        feeder.stop.set()
+        feeder.join(timeout=5)
+    if feeder.error is not None:
+        raise feeder.error
+
+
+def _exit_description(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+class _ProcessPool:
+    """Worker processes fed from one bounded queue; replaces a worker that dies and records
+    the frame it was running as failed.
+    """
+
+    def __init__(self, config: WorkConfig, workers: int, run: BatchRun):
+        self.config = config
+        self.workers = workers
+        self.run = run
+        self.threads = threads_per_worker(workers, config.threads)
+        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        self.ctx = multiprocessing.get_context(method)
+        self.tasks = self.ctx.Queue(maxsize=READ_AHEAD * workers)
+        self.results = self.ctx.Queue()
+        self.procs: dict[int, Any] = {}
+        self.ready: set[int] = set()
+        self.exited: set[int] = set()
+        self.taken: dict[int, int] = {}
+        self.pending: dict[int, FrameTask] = {}
+        self.pending_lock = threading.Lock()
+        self.next_id = 0
+        self.sentinels_sent = False
+
+    def start_worker(self) -> None:
+        wid = self.next_id
+        self.next_id += 1
+        proc = self.ctx.Process(target=procpool.worker_main, name=f"spdpose-batch-{wid}",
+                                args=(wid, self.config, self.threads, self.tasks, self.results),
+                                daemon=True)
+        proc.start()
+        self.procs[wid] = proc
+
+    def dispatched(self, task: FrameTask) -> None:
+        with self.pending_lock:
+            self.pending[task.index] = task
+
+    def _handle(self, message: tuple) -> None:
+        kind, wid, payload = message
+        if kind == procpool.MSG_READY:
+            self.ready.add(wid)
+        elif kind == procpool.MSG_FATAL:
+            raise InputError(None, f"a worker could not start: {payload}")
+        elif kind == procpool.MSG_TAKE:
+            self.taken[wid] = payload
+        elif kind == procpool.MSG_DONE:
+            self.taken.pop(wid, None)
+            with self.pending_lock:
+                self.pending.pop(payload.index, None)
+            self.run.finish(payload)
+
+    def _drain(self, timeout: float) -> bool:
+        try:
+            self._handle(self.results.get(timeout=timeout))
+        except queue.Empty:
+            return False
+        return True
+
+    def _check_workers(self) -> None:
+        for wid, proc in list(self.procs.items()):
+            if wid in self.exited or proc.exitcode is None:
+                continue
+            while self._drain(0.05):  # what it sent before dying comes first
+                pass
+            self.exited.add(wid)
+            if proc.exitcode == 0 and self.sentinels_sent and wid not in self.taken:
+                continue
+            if wid not in self.ready:
+                raise InputError(None, f"a worker process {_exit_description(proc.exitcode)} "
+                                 "while loading the model")
+            index = self.taken.pop(wid, None)
+            with self.pending_lock:
+                task = self.pending.pop(index, None) if index is not None else None
+            if task is not None:
+                self.run.finish(FrameOutcome.failure(
+                    task, f"{task.rgb}: the worker process {_exit_description(proc.exitcode)} "
+                    "while processing this frame", "WorkerDied"))
+            self.start_worker()
+            if self.sentinels_sent:
+                self.tasks.put(None)
+
+    def _live(self) -> list[int]:
+        return [w for w, p in self.procs.items() if w not in self.exited and p.exitcode is None]
+
+    def execute(self, tasks: Iterable[FrameTask]) -> None:
+        for _ in range(self.workers):
+            self.start_worker()
+        feeder = Feeder(tasks, self.run, self._feed, on_dispatch=self.dispatched)
+        feeder.start()
+        last_check = time.monotonic()
+        try:
+            while True:
+                if not self._drain(_POLL_S) or time.monotonic() - last_check > 1.0:
+                    self._check_workers()
+                    last_check = time.monotonic()
+                if feeder.done.is_set() and not self.sentinels_sent and not feeder.is_alive():
+                    for _ in self._live():
+                        self.tasks.put(None)
+                    self.sentinels_sent = True
+                if self.sentinels_sent and not self._live():
+                    while self._drain(0.05):
+                        pass
+                    self._check_workers()
+                    if not self._live():
+                        break
+            with self.pending_lock:
+                lost = list(self.pending.values())
+                self.pending.clear()
+            for task in lost:
+                self.run.finish(FrameOutcome.failure(
+                    task, f"{task.rgb}: lost by a worker process that stopped", "WorkerDied"))
+        finally:
+            feeder.stop.set()
+            self.shutdown()
+            feeder.join(timeout=5)
+        if feeder.error is not None:
+            raise feeder.error
+
+    def _feed(self, item: FrameTask | None, timeout: float) -> None:
+        if item is None:
+            return  # the pool sends one end marker per live worker itself
+        self.tasks.put(item, timeout=timeout)
+
+    def shutdown(self) -> None:
+        for proc in self.procs.values():
+            if proc.exitcode is None:
+                proc.join(timeout=0.5 if self.sentinels_sent else 0)
+            if proc.exitcode is None:
+                proc.terminate()
+                proc.join(timeout=5)
+        self.tasks.cancel_join_thread()
+        self.results.cancel_join_thread()
+
+
+def run_processes(tasks: Iterable[FrameTask], config: WorkConfig, workers: int, run: BatchRun) -> None:
+    """``workers`` processes, each with its own Predictor and onnxruntime session."""
+    _ProcessPool(config, workers, run).execute(tasks)
+
+
+def run_batch(tasks: Iterable[FrameTask], config: WorkConfig, options: RunOptions, *,
+              workers: int = 1, engine: str = "local", ray_address: str | None = None) -> BatchStats:
+    """Run every task and record it; returns the totals.
+
+    Args:
+        tasks: the frames (a list, or a lazy iterator such as stdin's).
+        config: the per-frame options.
+        options: journal or stdout, console, progress.
+        workers: worker processes (1: in this process) or Ray actors.
+        engine: ``local`` or ``ray``.
+        ray_address: Ray cluster address for ``engine='ray'`` (None: ``RAY_ADDRESS`` or a local
+            instance).
+    """
+    if engine not in ENGINES:
+        raise InputError("--engine", f"must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if workers < 1:
+        raise InputError("--workers", f"must be at least 1, got {workers}")
+    run = BatchRun(options)
+    try:
+        with run.reporting():
+            if engine == "ray":
+                from spdpose.batch.ray_engine import run_ray
+
+                run_ray(tasks, config, workers, run, address=ray_address)
+            elif workers == 1:
+                run_inline(tasks, config, run)
+            else:
+                run_processes(tasks, config, workers, run)
+    finally:
+        if options.journal is not None:
+            options.journal.close()
+    return run.stats

@@ -1,0 +1,170 @@
+"""``spdpose batch``: many RGB-D frames (a folder, a list on stdin or in a file) to the same
+documents ``spdpose predict`` writes, with workers, a journal, resume and an optional Ray engine.
+"""
+
+from __future__ import annotations
+
+import io
+import sys
+from pathlib import Path
+
+import typer
+
+from spdpose.commands.common import stderr_console, user_errors
+from spdpose.errors import InputError
+
+
+def _tasks(source: str, pattern: str | None, out_dir: Path | None, console):
+    """The task source and its size (None for a stream) after printing what was found."""
+    from spdpose.batch.discovery import discover_folder, discover_pattern, tasks_from_lines
+
+    if source == "-":
+        if pattern is not None:
+            raise InputError("--pattern", "applies to a folder INPUT, not to stdin")
+        console.print("reading frames from stdin, one per line (RGB DEPTH, or a NOCS-style RGB)",
+                      markup=False)
+        buffer = getattr(sys.stdin, "buffer", None)
+        stream = io.TextIOWrapper(buffer, encoding="utf-8", errors="surrogateescape") \
+            if buffer is not None else sys.stdin  # odd bytes in file names survive
+        return tasks_from_lines(stream), None
+    path = Path(source)
+    if path.is_file():
+        if pattern is not None:
+            raise InputError("--pattern", "applies to a folder INPUT, not to a list file")
+        try:
+            with open(path, encoding="utf-8", errors="surrogateescape") as fh:
+                tasks = list(tasks_from_lines(fh))
+        except (OSError, UnicodeDecodeError) as err:
+            raise InputError(path, f"cannot read the frame list ({err})") from None
+        console.print(f"read {len(tasks)} frame(s) from the list {path}", markup=False)
+        return tasks, len(tasks)
+    if not path.exists():
+        raise InputError(path, "input not found (give a folder, a list file, or - for stdin)")
+    if pattern is not None:
+        report = discover_pattern(path, pattern)
+    else:
+        report = discover_folder(path, exclude=[out_dir] if out_dir is not None else [])
+    console.print(report.describe(), markup=False)
+    return report.frames, len(report.frames)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``batch`` command to the application."""
+
+    @app.command("batch")
+    def batch(
+        source: str = typer.Argument(
+            ..., metavar="INPUT", help="A folder (NOCS NNNN_color/_depth, color|rgb/ + depth/, "
+            "TUM association files), a text file listing frames, or '-' for a list on stdin "
+            "(one frame per line: 'RGB DEPTH' or a NOCS-style RGB)."),
+        output: str = typer.Option(
+            ..., "--output", "-o", help="Output folder (per-frame files, results.jsonl, "
+            "errors.jsonl), or '-' for JSON Lines on stdout."),
+        pattern: str | None = typer.Option(
+            None, "--pattern", help="Glob of the colour images under INPUT (e.g. '**/*_color.png'"
+            "), instead of layout discovery; depth by the layout rules."),
+        intrinsics: Path | None = typer.Option(
+            None, "--intrinsics", "-K", help="Intrinsics file for every frame (default: the "
+            "intrinsics.json / camera*.json beside each frame)."),
+        camera: str | None = typer.Option(None, "--camera", help="Preset: real275 or camera25."),
+        fx: float | None = typer.Option(None, "--fx", help="Focal length x, px."),
+        fy: float | None = typer.Option(None, "--fy", help="Focal length y, px."),
+        cx: float | None = typer.Option(None, "--cx", help="Principal point x, px."),
+        cy: float | None = typer.Option(None, "--cy", help="Principal point y, px."),
+        depth_scale: float = typer.Option(
+            1000.0, "--depth-scale", help="Integer depth units per metre (1000: mm; TUM: 5000)."),
+        model: Path | None = typer.Option(None, "--model", "-m", help="DeformNet ONNX file."),
+        nocs_maps: bool = typer.Option(
+            False, "--nocs-maps", help="Align each frame's NNNN_coord.png instead of running a "
+            "network (the NOCS baseline's last stage; a debugging aid)."),
+        overlay: bool = typer.Option(False, "--overlay", help="Also write <stem>_overlay.png."),
+        ply: bool = typer.Option(True, "--ply/--no-ply", help="Write PLY reconstructions."),
+        ply_frame: str = typer.Option(
+            "nocs", "--ply-frame", help="PLY frame: nocs (model frame) or camera (posed, m)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of every frame (as predict's --seed)."),
+        threads: int = typer.Option(
+            0, "--threads", help="Network threads per worker (0: the cores shared out)."),
+        max_window: int = typer.Option(
+            440, "--max-window", help="Cap of the square crop window, px (reference: 440)."),
+        timings: bool = typer.Option(
+            True, "--timings/--no-timings",
+            help="Record per-stage times; --no-timings makes the JSON byte-identical across runs."),
+        workers: int = typer.Option(
+            1, "--workers", "-j", help="Worker processes (local) or actors (ray); 1: in-process."),
+        engine: str = typer.Option("local", "--engine", help="local or ray (the 'ray' extra)."),
+        ray_address: str | None = typer.Option(
+            None, "--ray-address", help="Ray cluster address (auto, ray://HOST:10001); default: "
+            "RAY_ADDRESS, else a local Ray instance."),
+        resume: bool = typer.Option(
+            False, "--resume", help="Continue a batch in OUT: skip frames whose JSON exists, "
+            "redo the others (failed ones included)."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs or progress on stderr."),
+    ) -> None:
+        """Run predict over many frames: a folder, a list file, or stdin; resumable."""
+        from spdpose.batch.journal import Journal
+        from spdpose.batch.runner import RunOptions, run_batch
+        from spdpose.batch.types import IntrinsicsSpec, WorkConfig
+        from spdpose.batch.work import fixed_intrinsics
+
+        console = stderr_console(quiet)
+        with user_errors(console):
+            if model is not None and nocs_maps:
+                raise InputError(None, "give either --model or --nocs-maps, not both")
+            if model is None and not nocs_maps:
+                from spdpose.models import default_deformnet
+
+                model = default_deformnet()
+                if model is None:
+                    raise InputError(
+                        None, "no DeformNet model: pass --model FILE.onnx or --nocs-maps "
+                        "(this installation has no bundled default model)")
+            if ply_frame not in ("nocs", "camera"):
+                raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
+            if workers < 1:
+                raise InputError("--workers", f"must be at least 1, got {workers}")
+            if engine not in ("local", "ray"):
+                raise InputError("--engine", f"must be 'local' or 'ray', got {engine!r}")
+            to_stdout = output == "-"
+            if to_stdout and resume:
+                raise InputError("--resume", "needs an output folder (-o DIR), not stdout")
+            out_dir = None if to_stdout else Path(output)
+            if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+                raise InputError(out_dir, "output path exists and is not a folder")
+            if engine == "ray":
+                from spdpose.batch.ray_engine import import_ray
+
+                import_ray()
+            spec = IntrinsicsSpec(str(intrinsics) if intrinsics is not None else None, camera,
+                                  fx, fy, cx, cy)
+            fixed_intrinsics(spec)  # bad options are a usage error before anything runs
+            if model is not None:
+                from spdpose.deformnet import DeformNetSession
+
+                DeformNetSession(model, threads=1)  # a bad model is a usage error, up front
+            config = WorkConfig(
+                model=str(model) if model is not None else None, nocs_maps=nocs_maps,
+                intrinsics=spec, depth_scale=depth_scale, seed=seed, threads=threads,
+                max_window=max_window, ply=ply, ply_frame=ply_frame, overlay=overlay,
+                timings=timings, out_dir=str(out_dir) if out_dir is not None else None)
+            tasks, total = _tasks(source, pattern, out_dir, console)
+            journal = Journal(out_dir, resume=resume) if out_dir is not None else None
+            if journal is not None and (journal.repaired or journal.partial_removed):
+                console.print(f"resume: dropped {journal.repaired} torn journal line(s), removed "
+                              f"{journal.partial_removed} partial file(s)", markup=False)
+            options = RunOptions(console=console, journal=journal,
+                                 stdout=sys.stdout if to_stdout else None, total=total,
+                                 progress=not quiet and console.is_terminal)
+            try:
+                stats = run_batch(tasks, config, options, workers=workers, engine=engine,
+                                  ray_address=ray_address)
+            except KeyboardInterrupt:
+                console.print("interrupted: complete frames are kept; rerun with --resume",
+                              markup=False)
+                raise typer.Exit(130) from None
+            console.print(stats.table())
+            if out_dir is not None:
+                console.print(f"results in {out_dir / 'results.jsonl'}"
+                              + (f", errors in {out_dir / 'errors.jsonl'}" if stats.failed else ""),
+                              markup=False)
+        if stats.failed:
+            raise typer.Exit(1)
