@@ -1,0 +1,109 @@
+"""DeformNet speed in onnxruntime against the compute bound of this machine.
+
+The compute bound of a network is its GFLOP per instance divided by the GFLOP/s that a large
+float32 matrix product reaches here, measured in the same run. Usage:
+
+    .venv/bin/python benchmarks/bench_deformnet.py [--model FILE.onnx] [--runs 7] [--threads 2]
+
+Without --model it builds the official-size network with random weights (needs PyTorch) and
+exports it with ``spdpose.train.export``. Prints a JSON summary on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def matmul_gflops(n: int = 2048, repeats: int = 7) -> float:
+    """Median GFLOP/s of an n x n float32 matrix product (2 n^3 flops)."""
+    rng = np.random.default_rng(0)
+    a = rng.random((n, n), dtype=np.float32)
+    b = rng.random((n, n), dtype=np.float32)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t)
+    return 2 * n**3 / statistics.median(times) / 1e9
+
+
+def time_session(session, batch: int, runs: int) -> list[float]:
+    """Seconds per run of the DeformNet session's network on a batch of random inputs."""
+    from spdpose.train.export import random_inputs
+
+    inputs = random_inputs(batch, session.n_pts, session.crop_size, session.nv_prior,
+                           len(session.categories))
+    feed = dict(points=inputs[0], img=inputs[1], choose=inputs[2], cat_id=inputs[3])
+    session.run(**feed)
+    out = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        session.run(**feed)
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def main() -> None:  # noqa: D103
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path)
+    parser.add_argument("--runs", type=int, default=7)
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    args = parser.parse_args()
+    from spdpose.deformnet import DeformNetSession
+    from spdpose.model_info import inspect_model
+
+    tmp = None
+    model = args.model
+    if model is None:
+        import torch
+
+        from spdpose.categories import CATEGORIES
+        from spdpose.train.export import export_network
+        from spdpose.train.network import DeformNet
+
+        torch.manual_seed(0)
+        tmp = tempfile.TemporaryDirectory()
+        model = Path(tmp.name) / "deformnet_official_random.onnx"
+        priors = np.random.default_rng(0).uniform(-0.4, 0.4, (6, 1024, 3)).astype(np.float32)
+        export_network(DeformNet(), priors, model, categories=list(CATEGORIES),
+                       name="official-size-random")
+    gflop = inspect_model(model).gflop
+    session = DeformNetSession(model, threads=args.threads)
+    # Interleave the matrix-product and network measurements so both see the same load.
+    rates, t1, t4 = [], [], []
+    for _ in range(3):
+        rates.append(matmul_gflops())
+        t1 += time_session(session, 1, args.runs)
+        t4 += time_session(session, 4, max(2, args.runs // 2))
+    rate = statistics.median(rates)
+    bound_ms = gflop / rate * 1e3
+    one = statistics.median(t1) * 1e3
+    four = statistics.median(t4) * 1e3 / 4
+    summary = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "threads": args.threads, "model": str(args.model or "official-size, random weights"),
+        "gflop_per_instance": round(gflop, 3), "matmul_gflops": round(rate, 1),
+        "compute_bound_ms_per_instance": round(bound_ms, 1),
+        "network_ms_per_instance_batch1": round(one, 1),
+        "network_ms_per_instance_batch4": round(four, 1),
+        "ratio_to_bound_batch1": round(one / bound_ms, 3),
+        "ratio_to_bound_batch4": round(four / bound_ms, 3),
+        "spread_ms_batch1": [round(min(t1) * 1e3, 1), round(max(t1) * 1e3, 1)],
+    }
+    print(json.dumps(summary, indent=2))
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
