@@ -21,6 +21,7 @@ from spdpose.deformnet import DeformNetSession
 from spdpose.detections import Detection
 from spdpose.errors import InputError
 from spdpose.images import DepthImage, read_depth, read_rgb
+from spdpose.outputs import frame_stem
 from spdpose.preprocess import MIN_POINTS, prepare_instance
 from spdpose.results import (
     STATUS_FIT_FAILED,
@@ -108,8 +109,6 @@ class Predictor:
         self._software = _software()
 
     def _document(self, frame: Frame, seed: int, model: dict, inputs: dict) -> FrameResult:
-        from spdpose.outputs import frame_stem
-
         paths = {"rgb": str(frame.rgb_path) if frame.rgb_path else "",
                  "depth": str(frame.depth_path) if frame.depth_path else "",
                  "depth_scale": float(frame.depth_scale), "depth_encoding": frame.depth.encoding}
