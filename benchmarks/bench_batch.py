@@ -7,10 +7,12 @@ Frames come from ``spdpose synth scenes`` (falling back to the analytic box scen
 models built with ``tests/onnx_models.py`` (no trained default model exists yet): ``tiny``
 (n_pts 128, nv 64, crop 32) and ``contract`` (the official sizes: 1024, 1024, 192).
 
-Each run is a separate ``spdpose batch`` process (``--no-timings -q``); the script polls
-``results.jsonl`` to time the steady state (first to last result, without start-up) and sums the
-proportional set size (PSS) of the process tree (workers, Ray's daemons and actors) for the
-peak memory.
+Each run is a separate ``spdpose batch`` process (``--no-timings -q``) over ``--frames``
+frames (links to ``--distinct`` rendered ones, in turn). The script polls ``results.jsonl``: the
+steady rate is the frames finished between 25 % and 90 % of the run over the time between those
+points (no start-up: model loads, worker and Ray start; Ray's per-block bursts of at most 4
+frames average out). It samples the process tree (workers, Ray's daemons and actors) every
+0.25 s: the peak of its summed proportional set size (PSS) and the CPU seconds of its processes.
 """
 
 from __future__ import annotations
@@ -39,11 +41,11 @@ class Measurement:
     frames: int
     failed: int
     wall_s: float
-    steady_fps: float
     total_fps: float
     peak_mib: float
     cpu_ms_per_frame: float
     load_avg: float
+    steady_fps: float = 0.0
 
 
 def make_frames(folder: Path, n: int) -> str:
@@ -61,6 +63,17 @@ def make_frames(folder: Path, n: int) -> str:
     for i in range(n):
         write_frame(folder, f"{i:04d}", standard_scene(), PRESETS["real275"], seed=i)
     return "tests/scenes.write_frame"
+
+
+def cycled(folder: Path, dest: Path, distinct: int, n: int) -> Path:
+    """A folder of ``n`` frames that link to the ``distinct`` frames of ``folder`` in turn."""
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
+    (dest / "intrinsics.json").symlink_to(folder / "intrinsics.json")
+    for i in range(n):
+        for f in folder.glob(f"{i % distinct:04d}_*"):
+            (dest / f.name.replace(f"{i % distinct:04d}_", f"{i:05d}_", 1)).symlink_to(f)
+    return dest
 
 
 def make_models(folder: Path) -> dict[str, Path]:
@@ -99,7 +112,9 @@ def measure(frames: Path, out: Path, mode: str, mode_args: list[str], engine: st
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
     ps = psutil.Process(proc.pid)
-    peak, first, last, n_first, n_last, load = 0.0, None, None, 0, 0, []
+    peak, load, marks = 0.0, [], {}
+    total = len(list(frames.glob("*_color.png")))
+    lo, hi = max(1, total // 4), max(2, (total * 9) // 10)
     next_mem = 0.0
     cpu: dict[int, float] = {}
     while proc.poll() is None:
@@ -109,27 +124,27 @@ def measure(frames: Path, out: Path, mode: str, mode_args: list[str], engine: st
             load.append(os.getloadavg()[0])
             next_mem = now + 0.25
         n = results.read_bytes().count(b"\n") if results.is_file() else 0
-        if n and first is None:
-            first, n_first = now, n
-        if n > n_last:
-            last, n_last = now, n
+        for k in (lo, hi):
+            if n >= k and k not in marks:
+                marks[k] = (now, n)
         time.sleep(0.02)
     wall = time.perf_counter() - t0
-    n = results.read_bytes().count(b"\n") if results.is_file() else 0
-    if n > n_last:
-        last, n_last = time.perf_counter(), n
+    n_last = results.read_bytes().count(b"\n") if results.is_file() else 0
     errors = out / "errors.jsonl"
     failed = errors.read_bytes().count(b"\n") if errors.is_file() else 0
-    steady = (n_last - n_first) / (last - first) if first is not None and last and last > first else 0.0
     cpu_ms = 1e3 * sum(cpu.values()) / max(n_last, 1)
-    return Measurement(mode, engine, workers, n_last, failed, round(wall, 2), round(steady, 3),
+    steady = 0.0
+    if lo in marks and hi in marks and marks[hi][0] > marks[lo][0]:
+        steady = (marks[hi][1] - marks[lo][1]) / (marks[hi][0] - marks[lo][0])
+    return Measurement(mode, engine, workers, n_last, failed, round(wall, 2),
                        round(n_last / wall, 3), round(peak, 1), round(cpu_ms, 1),
-                       round(sum(load) / max(len(load), 1), 2))
+                       round(sum(load) / max(len(load), 1), 2), round(steady, 3))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--distinct", type=int, default=40, help="Rendered frames (reused in turn).")
     parser.add_argument("--work", type=Path, default=Path("/tmp/bench_batch"))
     parser.add_argument("--modes", default="nocs-maps,tiny,contract")
     parser.add_argument("--runs", default="local:1,local:2,ray:2",
@@ -137,17 +152,19 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="Also write the results here.")
     args = parser.parse_args()
 
-    source = make_frames(args.work / "frames", args.frames)
+    source = make_frames(args.work / "frames", args.distinct)
+    frames = cycled(args.work / "frames", args.work / "batch", args.distinct, args.frames)
     models = make_models(args.work / "models")
-    print(f"frames: {args.frames} from {source}; cores: {os.cpu_count()}", file=sys.stderr)
+    print(f"frames: {args.frames} ({args.distinct} distinct, {source}); cores: {os.cpu_count()}",
+          file=sys.stderr)
     mode_args = {"nocs-maps": ["--nocs-maps"], "tiny": ["-m", str(models["tiny"])],
                  "contract": ["-m", str(models["contract"])]}
     rows = []
     for mode in args.modes.split(","):
         for run in args.runs.split(","):
             engine, workers = run.split(":")
-            m = measure(args.work / "frames", args.work / f"out-{mode}-{engine}-{workers}", mode,
-                        mode_args[mode], engine, int(workers))
+            m = measure(frames, args.work / f"out-{mode}-{engine}-{workers}", mode, mode_args[mode],
+                        engine, int(workers))
             rows.append(m)
             print(json.dumps(asdict(m)), file=sys.stderr)
     print("| mode | engine | workers | frames | wall s | frames/s (steady) | frames/s (incl. start) "

@@ -17,7 +17,6 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"
 
 MSG_READY = "ready"
 MSG_FATAL = "fatal"
-MSG_TAKE = "take"
 MSG_DONE = "done"
 
 
@@ -29,11 +28,11 @@ def limit_threads(threads: int) -> None:
 
 
 def worker_main(worker_id: int, config: WorkConfig, threads: int, tasks: Any, results: Any) -> None:
-    """Run frames from ``tasks`` until a ``None`` arrives, reporting on ``results``.
+    """Run the frames that arrive on the ``tasks`` pipe, in order, until ``None`` arrives.
 
-    Messages are ``(kind, worker_id, payload)``: ``ready`` once the model is loaded, ``fatal``
-    with a message when it cannot be, ``take`` with a task's index before running it and
-    ``done`` with its :class:`~spdpose.batch.types.FrameOutcome`.
+    Messages on the ``results`` pipe are ``(kind, worker_id, payload)``: ``ready`` once the model
+    is loaded, ``fatal`` with a message when it cannot be, and ``done`` with each task's
+    :class:`~spdpose.batch.types.FrameOutcome`.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     limit_threads(threads)
@@ -45,12 +44,14 @@ def worker_main(worker_id: int, config: WorkConfig, threads: int, tasks: Any, re
 
         worker = FrameWorker(config, threads=threads)
     except Exception as err:  # noqa: BLE001 - reported to the parent, which stops the batch
-        results.put((MSG_FATAL, worker_id, str(err) or type(err).__name__))
+        results.send((MSG_FATAL, worker_id, str(err) or type(err).__name__))
         return
-    results.put((MSG_READY, worker_id, None))
+    results.send((MSG_READY, worker_id, None))
     while True:
-        task = tasks.get()
+        try:
+            task = tasks.recv()
+        except EOFError:  # the parent is gone
+            return
         if task is None:
-            break
-        results.put((MSG_TAKE, worker_id, task.index))
-        results.put((MSG_DONE, worker_id, worker.process(task)))
+            return
+        results.send((MSG_DONE, worker_id, worker.process(task)))

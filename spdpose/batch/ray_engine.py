@@ -22,8 +22,9 @@ from spdpose.errors import InputError
 
 RAY_HINT = ("the Ray engine needs Ray: pip install 'spdpose[ray]' (that is, 'ray[data]>=2.9'), "
             "or use --engine local")
-#: Frames per Ray Data block, at most (small blocks keep actors evenly busy).
-BLOCK_FRAMES = 16
+#: Frames per Ray Data block, at most: outcomes stream back per block, and small blocks keep
+#: the actors evenly busy.
+BLOCK_FRAMES = 4
 
 
 def import_ray() -> Any:
@@ -126,8 +127,13 @@ def run_ray(tasks: Iterable[FrameTask], config: WorkConfig, workers: int, run: A
                               fn_constructor_kwargs={"config": config, "threads": threads,
                                                      "cwd": os.getcwd()})
         with _quiet_logger("ray.data"):
-            for row in dataset.iter_rows():
-                run.finish(FrameOutcome.from_json(row["outcome"]))
+            try:
+                for row in dataset.iter_rows():
+                    run.finish(FrameOutcome.from_json(row["outcome"]))
+            except ray.exceptions.RayError as err:
+                first = str(err).strip().splitlines()[0][:300] if str(err).strip() else type(err).__name__
+                raise InputError("--engine ray", f"the Ray job failed ({first}); finished frames "
+                                 "are kept: rerun with --resume") from None
     finally:
         if started:
             ray.shutdown()

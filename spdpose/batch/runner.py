@@ -9,15 +9,17 @@ bounded queue: memory stays bounded and no result is kept after it is recorded.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import multiprocessing.connection
 import os
 import queue
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -98,7 +100,7 @@ class BatchRun:
         self._progress: Progress | None = None
         self._bar = None
 
-    @contextmanager
+    @contextlib.contextmanager
     def reporting(self) -> Iterator[BatchRun]:
         """Show the progress bar (when enabled) while the batch runs; stop the clock after."""
         console = self.options.console
@@ -188,6 +190,7 @@ class Feeder(threading.Thread):
         self.stop = threading.Event()
         self.error: BaseException | None = None
         self.done = threading.Event()
+        self.exhausted = False  # set by the consumer when it takes the end marker
 
     def _put(self, item: Any) -> bool:
         while not self.stop.is_set():
@@ -249,116 +252,134 @@ def _exit_description(code: int | None) -> str:
     return f"exited with code {code}"
 
 
+@dataclass
+class _Worker:
+    """A worker process, its pipes, and the tasks sent to it in order (the first is running)."""
+
+    wid: int
+    proc: Any
+    tasks: Any
+    results: Any
+    inflight: deque = field(default_factory=deque)
+    ready: bool = False
+
+
 class _ProcessPool:
-    """Worker processes fed from one bounded queue; replaces a worker that dies and records
-    the frame it was running as failed.
+    """Worker processes, each with its own pair of pipes and at most ``READ_AHEAD`` tasks sent
+    ahead. A worker that dies is replaced: the frame it was running is tried once more on
+    another worker (then recorded as failed, ``WorkerDied``) and the frames queued behind it are
+    sent elsewhere. Separate pipes mean a killed worker cannot leave a shared lock taken.
     """
 
     def __init__(self, config: WorkConfig, workers: int, run: BatchRun):
         self.config = config
-        self.workers = workers
+        self.size = workers
         self.run = run
         self.threads = threads_per_worker(workers, config.threads)
         method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
         self.ctx = multiprocessing.get_context(method)
-        self.tasks = self.ctx.Queue(maxsize=READ_AHEAD * workers)
-        self.results = self.ctx.Queue()
-        self.procs: dict[int, Any] = {}
-        self.ready: set[int] = set()
-        self.exited: set[int] = set()
-        self.taken: dict[int, int] = {}
-        self.pending: dict[int, FrameTask] = {}
-        self.pending_lock = threading.Lock()
+        self.workers: dict[int, _Worker] = {}
+        self.retry: deque[FrameTask] = deque()
+        self.crashes: dict[int, int] = {}
         self.next_id = 0
-        self.sentinels_sent = False
 
     def start_worker(self) -> None:
         wid = self.next_id
         self.next_id += 1
+        task_recv, task_send = self.ctx.Pipe(duplex=False)
+        result_recv, result_send = self.ctx.Pipe(duplex=False)
         proc = self.ctx.Process(target=procpool.worker_main, name=f"spdpose-batch-{wid}",
-                                args=(wid, self.config, self.threads, self.tasks, self.results),
+                                args=(wid, self.config, self.threads, task_recv, result_send),
                                 daemon=True)
         proc.start()
-        self.procs[wid] = proc
+        task_recv.close()  # the child's ends: closed here so that its death reads as EOF
+        result_send.close()
+        self.workers[wid] = _Worker(wid, proc, task_send, result_recv)
 
-    def dispatched(self, task: FrameTask) -> None:
-        with self.pending_lock:
-            self.pending[task.index] = task
-
-    def _handle(self, message: tuple) -> None:
-        kind, wid, payload = message
+    def _receive(self, worker: _Worker) -> None:
+        try:
+            kind, _, payload = worker.results.recv()
+        except (EOFError, OSError):
+            self._lost(worker)
+            return
         if kind == procpool.MSG_READY:
-            self.ready.add(wid)
+            worker.ready = True
         elif kind == procpool.MSG_FATAL:
             raise InputError(None, f"a worker could not start: {payload}")
-        elif kind == procpool.MSG_TAKE:
-            self.taken[wid] = payload
         elif kind == procpool.MSG_DONE:
-            self.taken.pop(wid, None)
-            with self.pending_lock:
-                self.pending.pop(payload.index, None)
+            task = worker.inflight.popleft()
+            assert task.index == payload.index
+            self.crashes.pop(task.index, None)
             self.run.finish(payload)
 
-    def _drain(self, timeout: float) -> bool:
-        try:
-            self._handle(self.results.get(timeout=timeout))
-        except queue.Empty:
-            return False
-        return True
-
-    def _check_workers(self) -> None:
-        for wid, proc in list(self.procs.items()):
-            if wid in self.exited or proc.exitcode is None:
-                continue
-            while self._drain(0.05):  # what it sent before dying comes first
-                pass
-            self.exited.add(wid)
-            if proc.exitcode == 0 and self.sentinels_sent and wid not in self.taken:
-                continue
-            if wid not in self.ready:
-                raise InputError(None, f"a worker process {_exit_description(proc.exitcode)} "
-                                 "while loading the model")
-            index = self.taken.pop(wid, None)
-            with self.pending_lock:
-                task = self.pending.pop(index, None) if index is not None else None
-            if task is not None:
-                self.run.finish(FrameOutcome.failure(
-                    task, f"{task.rgb}: the worker process {_exit_description(proc.exitcode)} "
-                    "while processing this frame", "WorkerDied"))
+    def _lost(self, worker: _Worker) -> None:
+        """A worker's pipe closed: it died (or stopped after its end marker)."""
+        del self.workers[worker.wid]
+        worker.proc.join(timeout=5)
+        worker.tasks.close()
+        worker.results.close()
+        if not worker.ready:
+            raise InputError(None, f"a worker process {_exit_description(worker.proc.exitcode)} "
+                             "while loading the model")
+        if not worker.inflight:
             self.start_worker()
-            if self.sentinels_sent:
-                self.tasks.put(None)
+            return
+        running = worker.inflight.popleft()
+        self.retry.extendleft(reversed(worker.inflight))
+        self.crashes[running.index] = self.crashes.get(running.index, 0) + 1
+        if self.crashes[running.index] >= 2:
+            self.run.finish(FrameOutcome.failure(
+                running, f"{running.rgb}: the worker process {_exit_description(worker.proc.exitcode)} "
+                "while processing this frame (twice)", "WorkerDied"))
+        else:
+            self.retry.appendleft(running)
+        self.start_worker()
 
-    def _live(self) -> list[int]:
-        return [w for w, p in self.procs.items() if w not in self.exited and p.exitcode is None]
+    def _next_task(self, ahead: queue.Queue, feeder: Feeder) -> FrameTask | None:
+        if self.retry:
+            return self.retry.popleft()
+        try:
+            task = ahead.get_nowait()
+        except queue.Empty:
+            return None
+        if task is None:  # the feeder's end marker
+            feeder.exhausted = True
+            return None
+        return task
+
+    def _dispatch(self, ahead: queue.Queue, feeder: Feeder) -> None:
+        for worker in sorted(self.workers.values(), key=lambda w: len(w.inflight)):
+            while len(worker.inflight) < READ_AHEAD:
+                task = self._next_task(ahead, feeder)
+                if task is None:
+                    return
+                worker.inflight.append(task)
+                try:
+                    worker.tasks.send(task)
+                except OSError:  # it died: its pipe's EOF hands its tasks on
+                    break
 
     def execute(self, tasks: Iterable[FrameTask]) -> None:
-        for _ in range(self.workers):
+        for _ in range(self.size):
             self.start_worker()
-        feeder = Feeder(tasks, self.run, self._feed, on_dispatch=self.dispatched)
+        ahead: queue.Queue = queue.Queue(maxsize=READ_AHEAD * self.size)
+        feeder = Feeder(tasks, self.run, ahead.put)
         feeder.start()
-        last_check = time.monotonic()
         try:
             while True:
-                if not self._drain(_POLL_S) or time.monotonic() - last_check > 1.0:
-                    self._check_workers()
-                    last_check = time.monotonic()
-                if feeder.done.is_set() and not self.sentinels_sent and not feeder.is_alive():
-                    for _ in self._live():
-                        self.tasks.put(None)
-                    self.sentinels_sent = True
-                if self.sentinels_sent and not self._live():
-                    while self._drain(0.05):
-                        pass
-                    self._check_workers()
-                    if not self._live():
-                        break
-            with self.pending_lock:
-                lost = list(self.pending.values())
-                self.pending.clear()
-            for task in lost:
-                self.run.finish(FrameOutcome.failure(
-                    task, f"{task.rgb}: lost by a worker process that stopped", "WorkerDied"))
+                self._dispatch(ahead, feeder)
+                busy = any(w.inflight for w in self.workers.values())
+                if feeder.exhausted and not self.retry and not busy:
+                    break
+                conns = {w.results: w for w in self.workers.values()}
+                for conn in multiprocessing.connection.wait(list(conns), timeout=_POLL_S):
+                    if conns[conn].wid in self.workers:
+                        self._receive(conns[conn])
+            for worker in self.workers.values():
+                with contextlib.suppress(OSError):
+                    worker.tasks.send(None)
+            for worker in self.workers.values():
+                worker.proc.join(timeout=10)
         finally:
             feeder.stop.set()
             self.shutdown()
@@ -366,20 +387,14 @@ class _ProcessPool:
         if feeder.error is not None:
             raise feeder.error
 
-    def _feed(self, item: FrameTask | None, timeout: float) -> None:
-        if item is None:
-            return  # the pool sends one end marker per live worker itself
-        self.tasks.put(item, timeout=timeout)
-
     def shutdown(self) -> None:
-        for proc in self.procs.values():
-            if proc.exitcode is None:
-                proc.join(timeout=0.5 if self.sentinels_sent else 0)
-            if proc.exitcode is None:
-                proc.terminate()
-                proc.join(timeout=5)
-        self.tasks.cancel_join_thread()
-        self.results.cancel_join_thread()
+        for worker in self.workers.values():
+            if worker.proc.exitcode is None:
+                worker.proc.terminate()
+                worker.proc.join(timeout=5)
+            worker.tasks.close()
+            worker.results.close()
+        self.workers.clear()
 
 
 def run_processes(tasks: Iterable[FrameTask], config: WorkConfig, workers: int, run: BatchRun) -> None:

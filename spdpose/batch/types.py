@@ -83,6 +83,9 @@ class WorkConfig:
         ply, ply_frame, overlay: which files besides the JSON to write.
         timings: record per-stage times (off: byte-identical JSON across runs).
         out_dir: output folder; None when the documents go to stdout and nothing is written.
+        segmenter: instance segmenter ONNX path; with it, every frame's detections come from it
+            (as ``predict --segmenter``), so frames need no mask files.
+        score_threshold, max_objects: detection filtering, as in ``predict``.
     """
 
     model: str | None
@@ -97,6 +100,9 @@ class WorkConfig:
     overlay: bool = False
     timings: bool = True
     out_dir: str | None = None
+    segmenter: str | None = None
+    score_threshold: float = 0.5
+    max_objects: int | None = None
 
 
 @dataclass

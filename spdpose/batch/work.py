@@ -20,9 +20,10 @@ from spdpose.jobs import FrameFiles, predict_files
 from spdpose.nocs_files import companion_file
 from spdpose.outputs import OutputOptions, write_files_atomically
 from spdpose.pipeline import Predictor
+from spdpose.segment import OnnxSegmenter
 
-_NO_DETECTIONS = ("no detections: batch reads NNNN_mask.png and NNNN_meta.txt beside an "
-                  "NNNN_color.png (there is no segmenter yet for other layouts)")
+_NO_DETECTIONS = ("no detections: without --segmenter, batch reads NNNN_mask.png and "
+                  "NNNN_meta.txt beside an NNNN_color.png")
 _NO_NOCS_MAP = "no NOCS map: --nocs-maps needs NNNN_coord.png beside NNNN_color.png"
 
 
@@ -59,6 +60,8 @@ class FrameWorker:
         self.threads = config.threads if threads is None else threads
         model = None if config.nocs_maps else config.model
         self.predictor = Predictor(model, threads=self.threads, max_window=config.max_window)
+        self.segmenter = (OnnxSegmenter(config.segmenter, threads=self.threads)
+                          if config.segmenter is not None else None)
         self.options = OutputOptions(ply=config.ply and config.out_dir is not None,
                                      ply_frame=config.ply_frame,
                                      overlay=config.overlay and config.out_dir is not None)
@@ -78,7 +81,7 @@ class FrameWorker:
 
     def _files(self, task: FrameTask) -> FrameFiles:
         rgb, depth = Path(task.rgb), Path(task.depth)
-        if companion_file(rgb, "_mask.png") is None:
+        if self.segmenter is None and companion_file(rgb, "_mask.png") is None:
             raise InputError(rgb, _NO_DETECTIONS)
         nocs_map = None
         if self.config.nocs_maps:
@@ -97,7 +100,8 @@ class FrameWorker:
             result, rendered = predict_files(
                 self.predictor, files, intrinsics, intrinsics_source=source,
                 depth_scale=self.config.depth_scale, seed=self.config.seed, options=self.options,
-                timings=self.config.timings)
+                timings=self.config.timings, segmenter=self.segmenter,
+                score_threshold=self.config.score_threshold, max_objects=self.config.max_objects)
             json_name = f"{result.stem}.json"
             if Path(task.output).name != json_name:  # discovery and outputs disagree on the stem
                 raise InputError(task.rgb, f"output name {task.output} does not match {json_name}")

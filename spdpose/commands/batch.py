@@ -74,6 +74,13 @@ def register(app: typer.Typer) -> None:
         depth_scale: float = typer.Option(
             1000.0, "--depth-scale", help="Integer depth units per metre (1000: mm; TUM: 5000)."),
         model: Path | None = typer.Option(None, "--model", "-m", help="DeformNet ONNX file."),
+        segmenter: Path | None = typer.Option(
+            None, "--segmenter", help="Instance segmenter ONNX: detections of every frame "
+            "(no mask files needed)."),
+        score_threshold: float = typer.Option(
+            0.5, "--score-threshold", help="Minimum detection score (with --segmenter)."),
+        max_objects: int | None = typer.Option(
+            None, "--max-objects", help="Keep at most this many detections, best first."),
         nocs_maps: bool = typer.Option(
             False, "--nocs-maps", help="Align each frame's NNNN_coord.png instead of running a "
             "network (the NOCS baseline's last stage; a debugging aid)."),
@@ -141,11 +148,21 @@ def register(app: typer.Typer) -> None:
                 from spdpose.deformnet import DeformNetSession
 
                 DeformNetSession(model, threads=1)  # a bad model is a usage error, up front
+            if segmenter is not None:
+                from spdpose.segment import OnnxSegmenter
+
+                OnnxSegmenter(segmenter, threads=1)
+            if max_objects is not None and max_objects < 1:
+                raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
+            if not 0.0 <= score_threshold <= 1.0:
+                raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")
             config = WorkConfig(
                 model=str(model) if model is not None else None, nocs_maps=nocs_maps,
                 intrinsics=spec, depth_scale=depth_scale, seed=seed, threads=threads,
                 max_window=max_window, ply=ply, ply_frame=ply_frame, overlay=overlay,
-                timings=timings, out_dir=str(out_dir) if out_dir is not None else None)
+                timings=timings, out_dir=str(out_dir) if out_dir is not None else None,
+                segmenter=str(segmenter) if segmenter is not None else None,
+                score_threshold=score_threshold, max_objects=max_objects)
             tasks, total = _tasks(source, pattern, out_dir, console)
             journal = Journal(out_dir, resume=resume) if out_dir is not None else None
             if journal is not None and (journal.repaired or journal.partial_removed):

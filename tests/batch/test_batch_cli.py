@@ -210,3 +210,40 @@ def test_sigkill_then_resume_gives_every_frame_exactly_once(frames, tiny_model, 
         assert doc["frame"] == f"{i:04d}"
     assert not list(out.glob(".*.part"))
     assert (out / "errors.jsonl").read_text() == ""
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    if not path.is_file():
+        pytest.skip("/proc/PID/task/PID/children is not available")
+    return [int(x) for x in path.read_text().split()]
+
+
+def test_a_worker_that_dies_is_replaced_and_its_frame_retried(frames, tiny_model, tmp_path):
+    n = 40
+    folder = frames(tmp_path / "in", n)
+    out = tmp_path / "out"
+    cmd = [*SPDPOSE, "batch", str(folder), "-o", str(out), "-m", str(tiny_model), "-j", "2", "-q"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    results = out / "results.jsonl"
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if results.is_file() and results.read_bytes().count(b"\n") >= 4:
+                break
+            time.sleep(0.005)
+        # workers are the forkserver's children, or with spawn the batch's own spawn_main ones
+        kids = _children(proc.pid)
+        workers = [g for k in kids for g in _children(k)] + [
+            k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert workers and proc.poll() is None, "the batch finished before a worker was killed"
+        os.kill(workers[-1], 9)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, 9)
+    done = sorted(Path(d["inputs"]["rgb"]).name for d in lines(results))
+    assert done == [f"{i:04d}_color.png" for i in range(n)]  # the killed worker's frame was retried
+    assert (out / "errors.jsonl").read_text() == ""
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr
