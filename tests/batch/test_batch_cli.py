@@ -177,7 +177,7 @@ def test_frames_without_masks_fail_with_a_clear_error(tmp_path, source_frames, t
     res = run_cli("batch", top, "-o", tmp_path / "o", "-m", tiny_model, "--camera", "real275")
     assert res.exit_code == 1
     (err,) = lines(tmp_path / "o/errors.jsonl")
-    assert "no segmenter yet" in err["message"]
+    assert "without --segmenter" in err["message"]
 
 
 def test_sigkill_then_resume_gives_every_frame_exactly_once(frames, tiny_model, tmp_path):
