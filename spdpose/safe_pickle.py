@@ -65,6 +65,11 @@ class RestrictedUnpickler(pickle.Unpickler):
             import builtins
 
             return getattr(builtins, name)
+        elif module == "_codecs" and name == "encode":
+            # Protocol 2 stores bytes as a latin-1 string re-encoded by this function.
+            import codecs
+
+            return codecs.encode
         elif module == "collections" and name == "OrderedDict":
             import collections
 
@@ -89,5 +94,5 @@ def load_pickle(path: str | Path) -> object:
         return RestrictedUnpickler(io.BytesIO(data), str(path)).load()
     except InputError:
         raise
-    except Exception as err:  # noqa: BLE001 - any failure of a foreign file is bad input
+    except Exception as err:  # any failure to parse a foreign file is bad input
         raise InputError(path, f"not a readable pickle ({type(err).__name__}: {err})") from None

@@ -196,12 +196,13 @@ def _clip_polygons(poly: np.ndarray, axis: int, sign: float, bound: np.ndarray) 
     cand = cand.reshape(mc, 2 * v, 3)
     keep = keep.reshape(mc, 2 * v)
     # Output slot o takes the o-th kept candidate; slots past the last repeat it.
-    count = keep.sum(axis=1)
+    # One sorted search over all rows: offset each row's running count past the previous row's.
     rank = np.cumsum(keep, axis=1)
-    slots = np.arange(1, v + 2)[None, :]
-    pick = np.empty((mc, v + 1), np.int64)
-    for o in range(v + 1):
-        pick[:, o] = (rank < np.minimum(slots[:, o], count)[:, None]).sum(axis=1)
+    count = rank[:, -1]
+    row = np.arange(mc)[:, None]
+    flat = (rank + row * (2 * v + 1)).ravel()
+    wanted = np.minimum(np.arange(1, v + 2)[None, :], count[:, None]) + row * (2 * v + 1)
+    pick = np.searchsorted(flat, wanted.ravel()).reshape(mc, v + 1) - row * (2 * v)
     out[cut] = np.take_along_axis(cand, pick[:, :, None], axis=1)
     return out
 
@@ -387,8 +388,8 @@ def _iou_chunk(mode: str, p_srt: np.ndarray, p_size: np.ndarray, g_srt: np.ndarr
     hp, hg = _half_axes(p_all, ps), _half_axes(g_all, gs)
     cp, cg = p_all[:, :3, 3], g_all[:, :3, 3]
     if mode == "legacy":
-        corners_p = cp[:, None, :] + np.einsum("ck,nkj->ncj", _CORNER_SIGNS, hp)
-        corners_g = cg[:, None, :] + np.einsum("ck,nkj->ncj", _CORNER_SIGNS, hg)
+        corners_p = cp[:, None, :] + _CORNER_SIGNS @ hp
+        corners_g = cg[:, None, :] + _CORNER_SIGNS @ hg
         values = legacy_iou(corners_p, corners_g)
     elif mode == "fixed":
         values = _aabb_iou(cp, np.abs(hp).sum(axis=1), cg, np.abs(hg).sum(axis=1))
@@ -407,7 +408,7 @@ def _exact_max(p_all: np.ndarray, ps: np.ndarray, g_all: np.ndarray, gs: np.ndar
     An upper bound of each candidate's intersection is the smallest of the two volumes and the
     overlaps of axis-aligned boxes in the camera frame and in each box's own frame. Candidates are
     visited per pair in decreasing bound; those whose bound cannot beat the best exact value found
-    so far are skipped (their value is reported as the bound's lower neighbour, 0).
+    so far are skipped (they keep 0, which leaves the pair's maximum unchanged).
     """
     k = pair.size
     vol_p = 8.0 * np.prod(np.linalg.norm(hp, axis=2), axis=1)
