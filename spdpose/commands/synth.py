@@ -1,9 +1,8 @@
 """``spdpose synth``: synthetic NOCS-style RGB-D scenes and the procedural shape collection.
 
-    spdpose synth OUT --frames N --seed S            (same as ``spdpose synth scenes OUT ...``)
-    spdpose synth scenes OUT --frames N --seed S [--width --height --camera/--intrinsics ...]
-    spdpose synth shapes OUT --per-category N --seed S
-    spdpose synth check OUT                          (pose from the files vs the labels)
+Sub-commands: ``scenes`` (the default, so ``spdpose synth OUT --frames N`` works), ``shapes``
+(the shape collection with its variety statistics) and ``check`` (pose recovered from the files
+against the labels).
 """
 
 from __future__ import annotations
@@ -85,6 +84,9 @@ def scenes(
                                 help="Worker processes."),
     sensor: bool = typer.Option(True, "--sensor/--exact",
                                 help="Depth sensor model and colour noise, or exact depth."),
+    rgb_noise: float = typer.Option(0.004, "--rgb-noise", min=0.0, max=0.2,
+                                    help="Colour noise sigma (full scale 1) of the sensor "
+                                    "model; 0 keeps PNGs small."),
     max_objects: int = typer.Option(6, "--max-objects", min=1, max=20,
                                     help="Most labelled objects per frame."),
     png_level: int = typer.Option(1, "--png-level", min=0, max=9,
@@ -104,7 +106,7 @@ def scenes(
         _check_out(out)
         intr, w, h = resolve_camera(camera, intrinsics, width, height)
         config = GeneratorConfig(
-            intr, w, h, seed, SensorModel() if sensor else None,
+            intr, w, h, seed, SensorModel(rgb_sigma=rgb_noise) if sensor else None,
             SceneConfig(max_objects=max_objects), png_level, model_points=model_points,
         )
         with _progress(console) as bar:
@@ -151,13 +153,13 @@ def shapes(
                                           progress=lambda _c, _i: bar.advance(task))
         table = Table(title=f"shape variety ({per_category} models per category, seed {seed})",
                       show_edge=False)
-        for col in ("category", "extent x", "extent y", "extent z", "CD median", "CD p10-p90",
-                    "CD floor"):
+        for col in ("category", "extent x y z (mean)", "(std)", "CD median", "p10-p90",
+                    "floor"):
             table.add_column(col, justify="right")
         for c, v in summary.variety.items():
-            ext = [f"{m:.3f}±{s:.3f}" for m, s in zip(v.extent_mean, v.extent_std, strict=True)]
-            table.add_row(c, *ext, f"{v.chamfer_median:.4f}",
-                          f"{v.chamfer_p10:.4f}-{v.chamfer_p90:.4f}", f"{v.chamfer_floor:.4f}")
+            table.add_row(c, " ".join(f"{m:.2f}" for m in v.extent_mean),
+                          " ".join(f"{m:.2f}" for m in v.extent_std), f"{v.chamfer_median:.4f}",
+                          f"{v.chamfer_p10:.3f}-{v.chamfer_p90:.3f}", f"{v.chamfer_floor:.4f}")
         console.print(table)
         console.print(f"{sum(summary.models.values())} models in {summary.seconds:.1f} s; "
                       f"index {summary.index_path}")

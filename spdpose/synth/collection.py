@@ -51,7 +51,7 @@ def shape_rng(seed: int, category: str, index: int) -> np.random.Generator:
 
 def generate_collection(out: Path, per_category: int, seed: int, points: int = 2048,
                         categories: tuple[str, ...] = CATEGORIES, segments: int = 64,
-                        variety_points: int = 1024,
+                        variety_points: int = 2048,
                         progress: Callable[[str, int], None] | None = None
                         ) -> CollectionSummary:
     """Generate ``per_category`` models of each category into ``out``.

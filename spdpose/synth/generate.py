@@ -239,8 +239,13 @@ def _run_chunk(out: str, indices: list[int], config: GeneratorConfig, threads: i
 
 
 def _pool_context() -> mp.context.BaseContext:
-    methods = mp.get_all_start_methods()
-    return mp.get_context("fork" if "fork" in methods else "spawn")
+    # Not "fork": a child forked after OpenCV or Open3D started their thread pools in this
+    # process can deadlock. The fork server starts clean and forks the workers from there.
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["spdpose.synth.generate"])
+        return ctx
+    return mp.get_context("spawn")
 
 
 def generate_scenes(out: Path, config: GeneratorConfig, frames: int, start: int = 0,

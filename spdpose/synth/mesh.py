@@ -8,6 +8,7 @@ the NOCS canonical frame.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -206,27 +207,14 @@ def rounded_box(size: np.ndarray, radius: float, segments: int = 24) -> Mesh:
     return _prism(ring, -sy, sy)
 
 
-def superellipsoid(size: np.ndarray, exponent: float, subdivisions: int = 8) -> Mesh:
-    """A rounded box ``|x/a|^p + |y/b|^p + |z/c|^p = 1``, smooth-shaded.
-
-    Built from a subdivided cube projected onto the surface, so every face is gently curved
-    (exponent 3: the face centres bulge about 4 % of the half-size).
-
-    Args:
-        size: (3,) full extents; exponent: p > 2 (larger is boxier);
-        subdivisions: grid cells per cube edge.
+@functools.lru_cache(maxsize=8)
+def _cube_lattice(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Surface lattice of the cube [-1, 1]^3 with n cells per edge: (V, 3) points and (F, 3)
+    outward triangles (a pure function of n, cached).
     """
-    n = int(subdivisions)
     index: dict[tuple[int, int, int], int] = {}
     verts: list[tuple[int, int, int]] = []
     tris: list[tuple[int, int, int]] = []
-
-    def vid(key: tuple[int, int, int]) -> int:
-        if key not in index:
-            index[key] = len(verts)
-            verts.append(key)
-        return index[key]
-
     for a in range(3):
         for side in (0, n):
             b, c = (a + 1) % 3, (a + 2) % 3
@@ -238,13 +226,34 @@ def superellipsoid(size: np.ndarray, exponent: float, subdivisions: int = 8) -> 
                     for di, dj in ((0, 0), (1, 0), (1, 1), (0, 1)):
                         key = [0, 0, 0]
                         key[a], key[b], key[c] = side, i + di, j + dj
-                        corners.append(vid((key[0], key[1], key[2])))
+                        k = (key[0], key[1], key[2])
+                        if k not in index:
+                            index[k] = len(verts)
+                            verts.append(k)
+                        corners.append(index[k])
                     tris.append((corners[0], corners[1], corners[2]))
                     tris.append((corners[0], corners[2], corners[3]))
     q = np.array(verts, np.float64) / n * 2.0 - 1.0
+    q.setflags(write=False)
+    t = np.array(tris, np.int64)
+    t.setflags(write=False)
+    return q, t
+
+
+def superellipsoid(size: np.ndarray, exponent: float, subdivisions: int = 8) -> Mesh:
+    """A rounded box ``|x/a|^p + |y/b|^p + |z/c|^p = 1``, smooth-shaded.
+
+    Built from a subdivided cube projected onto the surface, so every face is gently curved
+    (exponent 3: the face centres bulge about 4 % of the half-size).
+
+    Args:
+        size: (3,) full extents; exponent: p > 2 (larger is boxier);
+        subdivisions: grid cells per cube edge.
+    """
+    q, tris = _cube_lattice(int(subdivisions))
     r = (np.abs(q) ** exponent).sum(axis=1) ** (1.0 / exponent)
     v = q / r[:, None] * (np.asarray(size, np.float64) / 2.0)
-    return _orient_outward(v, np.array(tris, np.int64), False)
+    return _orient_outward(v, tris.copy(), False)
 
 
 def _prism(ring: np.ndarray, y0: float, y1: float) -> Mesh:

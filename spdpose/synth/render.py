@@ -4,7 +4,8 @@ One ray per pixel centre, through ``((u - cx) / fx, (v - cy) / fy, 1)`` from the
 so the hit distance is the depth z in metres and back-projection of the depth recovers the hit
 point exactly (reference-facts.md). Meshes go through Open3D's RaycastingScene (Embree), only for
 the pixels inside their projected boxes; the large planes (table, floor, wall) are intersected
-analytically. Shading: Lambert + Blinn-Phong with one directional light and ambient light, no
+analytically (1/z is affine in the pixel coordinates) and textured through their homography.
+Shading: Lambert + Blinn-Phong (meshes) with one directional light and ambient light, no
 shadows.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import open3d as o3d
 
@@ -65,8 +67,8 @@ class Renderer:
         y = ((v - intrinsics.cy) / intrinsics.fy).reshape(-1)
         #: (H*W, 3) float32 ray directions with z = 1.
         self.directions = np.stack([x, y, np.ones_like(x)], axis=1).astype(np.float32)
-        self._x = self.directions[:, 0].copy()
-        self._y = self.directions[:, 1].copy()
+        self._cols_px = np.arange(width, dtype=np.float32)
+        self._rows_px = np.arange(height, dtype=np.float32)
         inv = 1.0 / np.sqrt(x * x + y * y + 1.0)
         self._inv_norm = inv.astype(np.float32)
         #: (H*W, 3) float32 unit vectors from the surface towards the camera.
@@ -91,42 +93,56 @@ class Renderer:
             sel[max(0, r0):max(0, min(h, r1)), max(0, c0):max(0, min(w, c1))] = True
         return np.flatnonzero(sel)
 
-    def _plane_local(self, it: SceneItem, cand: np.ndarray, t: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
-        """Local in-plane coordinates (x, z), m, of the hits ``t`` along rays ``cand``."""
-        rot = it.rotation.astype(np.float32)
-        tx, ty, tz = (np.float32(c) for c in it.translation)
-        px = self._x[cand] * t - tx
-        py = self._y[cand] * t - ty
-        pz = t - tz
-        lx = px * rot[0, 0] + py * rot[1, 0] + pz * rot[2, 0]
-        lz = px * rot[0, 2] + py * rot[1, 2] + pz * rot[2, 2]
-        return lx, lz
+    def _planes(self, items: list[SceneItem], plane_ids: list[int], light: np.ndarray
+                ) -> dict[str, np.ndarray]:
+        """Rectangles seen by the camera, without ray casting.
 
-    def _planes(self, items: list[SceneItem], plane_ids: list[int]
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Analytic ray-rectangle hits: (H*W,) float32 depth (inf: none), (H*W,) int16 item."""
-        n = self.height * self.width
-        best = np.full(n, np.inf, np.float32)
-        which = np.full(n, -1, np.int16)
+        Depth is 1/z affine in the pixel coordinates; the albedo is the material evaluated on a
+        texture grid over the rectangle and warped into the image by the plane's homography
+        (bilinear). Returns flat (H*W) arrays: ``t`` depth (inf: none), ``item`` (-1: none),
+        ``albedo`` (H*W, 3), ``cos`` |cos incidence| and ``lam`` clipped n.l.
+        """
+        h, w = self.height, self.width
+        n = h * w
+        out = {"t": np.full(n, np.inf, np.float32), "item": np.full(n, -1, np.int16),
+               "albedo": np.zeros((n, 3), np.float32), "cos": np.zeros(n, np.float32),
+               "lam": np.zeros(n, np.float32)}
+        kinv = np.linalg.inv(self.intrinsics.matrix)
         for i in plane_ids:
             it = items[i]
-            nx, ny, nz = (np.float32(c) for c in it.rotation[:, 1])
-            denom = self._x * nx
-            denom += self._y * ny
-            denom += nz
-            num = np.float32(it.rotation[:, 1] @ it.translation)
-            cand = np.flatnonzero(denom < -1e-6)
-            t = num / denom[cand]
-            keep = (t > 0) & (t < best[cand])
-            cand, t = cand[keep], t[keep]
-            lx, lz = self._plane_local(it, cand, t)
+            ex, nrm, ez = (it.rotation[:, j] for j in range(3))
+            t = np.asarray(it.translation, np.float64)
+            nt = float(nrm @ t)
+            if nt >= 0:  # the camera is behind the plane
+                continue
+            row_n = nrm @ kinv  # n.d = row_n . (u, v, 1)
+            # n.d = A u + B v + C over the pixel grid: one outer sum
+            denom = np.add.outer(self._rows_px * np.float32(row_n[1]) + np.float32(row_n[2]),
+                                 self._cols_px * np.float32(row_n[0])).reshape(n)
+            with np.errstate(divide="ignore"):
+                depth = np.float32(nt) / denom
             a, b = it.plane_half
-            inside = (np.abs(lx) < a) & (np.abs(lz) < b)
-            cand = cand[inside]
-            best[cand] = t[inside]
-            which[cand] = i
-        return best, which
+            size = 256 if it.kind == "table" else 128
+            grid = (np.arange(size, dtype=np.float32) + 0.5) / size * 2.0 - 1.0
+            gx, gz = np.meshgrid(grid * a, grid * b)
+            local = np.stack([gx.ravel(), np.zeros(gx.size, np.float32), gz.ravel()], axis=1)
+            tex = np.concatenate([it.material.albedo(local), np.ones((gx.size, 1), np.float32)],
+                                 axis=1).reshape(size, size, 4)
+            m = np.stack([
+                size / (2 * a) * (nt * (ex @ kinv) - (ex @ t) * row_n) + (size / 2 - 0.5) * row_n,
+                size / (2 * b) * (nt * (ez @ kinv) - (ez @ t) * row_n) + (size / 2 - 0.5) * row_n,
+                row_n,
+            ])
+            warped = cv2.warpPerspective(tex, m, (w, h), flags=cv2.INTER_LINEAR
+                                         | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                                         borderValue=(0, 0, 0, 0)).reshape(n, 4)
+            win = (denom < -1e-9) & (warped[:, 3] > 0.5) & (depth < out["t"])
+            np.copyto(out["t"], depth, where=win)
+            out["item"][win] = i
+            np.copyto(out["albedo"], warped[:, :3], where=win[:, None])
+            np.copyto(out["cos"], -denom * self._inv_norm, where=win)
+            out["lam"][win] = max(0.0, float(nrm @ light))
+        return out
 
     def render(self, items: list[SceneItem], lighting: Lighting) -> RenderResult:
         """Ray-cast and shade the items (already placed in the camera frame)."""
@@ -134,7 +150,9 @@ class Renderer:
         n = h * w
         mesh_ids = [i for i, it in enumerate(items) if it.mesh is not None]
         plane_ids = [i for i, it in enumerate(items) if it.mesh is None]
-        t_hit, geom = self._planes(items, plane_ids)
+        light = lighting.direction.astype(np.float32)
+        planes = self._planes(items, plane_ids, light)
+        t_hit, geom = planes["t"], planes["item"]
         prim = np.zeros(n, np.int64)
         uvs = np.zeros((n, 2), np.float32)
         fnorm = np.zeros((n, 3), np.float32)
@@ -167,59 +185,46 @@ class Renderer:
         depth = np.zeros(n, np.float32)
         depth[hit_idx] = t_hit[hit_idx]
         nocs = np.zeros((n, 3), np.float32)
-        albedo = np.zeros((n, 3), np.float32)
-        lam = np.zeros(n, np.float32)  # n.l, clipped at 0
-        spec = np.zeros(n, np.float32)  # specular term
+        albedo = planes["albedo"]  # plane pixels done; meshes below overwrite theirs
+        lam = planes["lam"]  # n.l, clipped at 0
+        spec = np.zeros(n, np.float32)  # specular term (meshes only)
         handle = np.zeros(n, bool)
-        cos_inc = np.zeros(n, np.float32)
-        light = lighting.direction.astype(np.float32)
-        v_dot_l = self.view @ light
-        for k, it in enumerate(items):
+        cos_inc = planes["cos"]
+        for k in mesh_ids:
+            it = items[k]
             pix = sorted_idx[bounds[k]:bounds[k + 1]]
             if pix.size == 0:
                 continue
             tk = t_hit[pix]
-            if it.mesh is None:  # a plane facing the camera: one normal
-                lx, lz = self._plane_local(it, pix, tk)
-                local = np.zeros((pix.size, 3), np.float32)
-                local[:, 0] = lx
-                local[:, 2] = lz
-                normal = it.rotation[:, 1].astype(np.float32)
-                cos_v = -(self._x[pix] * normal[0] + self._y[pix] * normal[1] + normal[2])
-                cos_v *= self._inv_norm[pix]
-                cos_inc[pix] = cos_v
-                n_dot_l = np.float32(max(0.0, float(normal @ light)))
-                lam[pix] = n_dot_l
-            else:
-                p = self.directions[pix] * tk[:, None]
-                local = (p - it.translation.astype(np.float32)) @ it.rotation.astype(np.float32)
-                if it.scale != 1.0:
-                    local /= np.float32(it.scale)
-                view = self.view[pix]
-                fn = fnorm[pix]
-                nk = fn
-                pk = prim[pix]
-                smooth = ~it.mesh.flat[pk]
-                if smooth.any():
-                    vn = (vertex_normals(it.mesh) @ it.rotation.T).astype(np.float32)
-                    sel = np.flatnonzero(smooth)
-                    tri = it.mesh.triangles[pk[sel]]
-                    uv = uvs[pix[sel]]
-                    interp = (vn[tri[:, 0]] * (1.0 - uv[:, :1] - uv[:, 1:])
-                              + vn[tri[:, 1]] * uv[:, :1] + vn[tri[:, 2]] * uv[:, 1:])
-                    nk = fn.copy()
-                    nk[sel] = interp / np.maximum(np.linalg.norm(interp, axis=1, keepdims=True),
-                                                  1e-12)
-                cos_v = np.einsum("ij,ij->i", nk, view)
-                flip = np.where(cos_v < 0, np.float32(-1.0), np.float32(1.0))
-                cos_v *= flip
-                cos_inc[pix] = np.abs(np.einsum("ij,ij->i", fn, view))
-                n_dot_l = (nk @ light) * flip
-                lam[pix] = np.clip(n_dot_l, 0.0, None)
+            p = self.directions[pix] * tk[:, None]
+            local = (p - it.translation.astype(np.float32)) @ it.rotation.astype(np.float32)
+            if it.scale != 1.0:
+                local /= np.float32(it.scale)
+            view = self.view[pix]
+            fn = fnorm[pix]
+            nk = fn
+            pk = prim[pix]
+            smooth = ~it.mesh.flat[pk]
+            if smooth.any():
+                vn = (vertex_normals(it.mesh) @ it.rotation.T).astype(np.float32)
+                sel = np.flatnonzero(smooth)
+                tri = it.mesh.triangles[pk[sel]]
+                uv = uvs[pix[sel]]
+                interp = (vn[tri[:, 0]] * (1.0 - uv[:, :1] - uv[:, 1:])
+                          + vn[tri[:, 1]] * uv[:, :1] + vn[tri[:, 2]] * uv[:, 1:])
+                nk = fn.copy()
+                nk[sel] = interp / np.maximum(np.linalg.norm(interp, axis=1, keepdims=True),
+                                              1e-12)
+            cos_v = np.einsum("ij,ij->i", nk, view)
+            flip = np.where(cos_v < 0, np.float32(-1.0), np.float32(1.0))
+            cos_v *= flip
+            cos_inc[pix] = np.abs(np.einsum("ij,ij->i", fn, view))
+            n_dot_l = (nk @ light) * flip
+            lam[pix] = np.clip(n_dot_l, 0.0, None)
             albedo[pix] = it.material.albedo(local)
-            if it.material.specular > 0 and (np.ndim(n_dot_l) or n_dot_l > 0):
+            if it.material.specular > 0:
                 # Blinn-Phong with unit view and light vectors: n.h = (n.v + n.l) / |v + l|.
-                vl = v_dot_l[pix]
+                vl = view @ light
                 nh = np.clip((cos_v + n_dot_l) / np.sqrt(2.0 + 2.0 * vl), 0.0, 1.0)
                 ks = np.float32(it.material.specular) * nh ** np.float32(it.material.shininess)
                 spec[pix] = ks * (n_dot_l > 0)

@@ -3,7 +3,7 @@
 Depth: noise on the disparity (so it grows with the square of the distance), sub-pixel disparity
 quantisation, a smooth low-frequency error field, holes at grazing angles, on dark surfaces and in
 the projector's shadow beside depth edges, mixed ("flying") pixels on edges, random dropouts and a
-working range. Colour: a little blur, Gaussian noise, gain jitter.
+working range. Colour: a little blur, Gaussian (grey) noise, gain jitter.
 """
 
 from __future__ import annotations
@@ -107,7 +107,7 @@ class SensorModel:
         h, w, _ = rgb.shape
         out = cv2.GaussianBlur(rgb.astype(np.float32), (3, 3), 0.6)
         gain = (1.0 + rng.normal(0.0, 0.04, 3)).astype(np.float32)
-        noise = rng.standard_normal((h, w, 3), dtype=np.float32) * np.float32(self.rgb_sigma)
+        noise = rng.standard_normal((h, w, 1), dtype=np.float32) * np.float32(self.rgb_sigma)
         out *= gain
         out += noise
         return out

@@ -243,7 +243,8 @@ def _camera(rng: np.random.Generator, seg: int) -> tuple[Mesh, dict[str, float]]
 def _warp(mesh: Mesh, rng: np.random.Generator, amplitude: float) -> Mesh:
     """Displace the vertices by a smooth random field (three plane waves, wavelength about the
     model's size): flat faces tilt and bend slightly, so no large face keeps one constant NOCS
-    coordinate (which would bias the 8-bit NOCS map the same way over the whole face)."""
+    coordinate (which would bias the 8-bit NOCS map the same way over the whole face).
+    """
     size = float(np.ptp(mesh.vertices, axis=0).max())
     v = mesh.vertices.copy()
     for _ in range(3):
