@@ -17,7 +17,6 @@ Outputs:
 from __future__ import annotations
 
 import base64
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from spdpose.errors import InputError
+from spdpose.onnx_session import open_model
 
 KIND = "deformnet"
 CONTRACT_VERSION = 1
@@ -98,28 +98,9 @@ class DeformNetSession:
     """
 
     def __init__(self, path: str | Path, threads: int = 0):
-        import onnxruntime as ort
-
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(self.path, "model file not found")
-        data = self.path.read_bytes()
-        self.sha256 = hashlib.sha256(data).hexdigest()
-        options = ort.SessionOptions()
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        options.intra_op_num_threads = int(threads)
-        options.inter_op_num_threads = 1
-        options.log_severity_level = 3
-        try:
-            self._session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
-        except Exception as err:  # onnxruntime raises several unrelated types for a bad file
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise InputError(self.path, f"not a loadable ONNX model ({first[:200]})") from None
-        meta = self._session.get_modelmeta().custom_metadata_map
-        kind = meta.get("spdpose.kind")
-        if kind != KIND:
-            what = f"an spdpose {kind!r} model" if kind else "an ONNX model without spdpose metadata"
-            raise InputError(self.path, f"not a DeformNet model: it is {what}")
+        opened = open_model(path, KIND, "a DeformNet model", threads=threads)
+        self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
+        meta = opened.metadata
         missing = [k for k in REQUIRED_METADATA if k not in meta]
         if missing:
             raise InputError(self.path, f"DeformNet metadata lacks {', '.join(missing)}")

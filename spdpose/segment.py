@@ -7,7 +7,6 @@ pickles (``rois``, ``class_ids``, ``scores``, ``masks``), and a JSON detections 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -17,6 +16,7 @@ import numpy as np
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.detections import Detection
 from spdpose.errors import InputError
+from spdpose.onnx_session import open_model
 from spdpose.preprocess import mask_bbox
 
 SEGMENTER_KIND = "segmenter"
@@ -51,26 +51,9 @@ class OnnxSegmenter:
     """
 
     def __init__(self, path: str | Path, threads: int = 0):
-        import onnxruntime as ort
-
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(self.path, "segmenter file not found")
-        data = self.path.read_bytes()
-        self.sha256 = hashlib.sha256(data).hexdigest()
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = int(threads)
-        options.log_severity_level = 3
-        try:
-            self._session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
-        except Exception as err:  # onnxruntime raises several unrelated types for a bad file
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise InputError(self.path, f"not a loadable ONNX model ({first[:200]})") from None
-        meta = self._session.get_modelmeta().custom_metadata_map
-        kind = meta.get("spdpose.kind")
-        if kind != SEGMENTER_KIND:
-            what = f"an spdpose {kind!r} model" if kind else "an ONNX model without spdpose metadata"
-            raise InputError(self.path, f"not a segmenter: it is {what}")
+        opened = open_model(path, SEGMENTER_KIND, "a segmenter", threads=threads)
+        self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
+        meta = opened.metadata
         try:
             contract = int(meta["spdpose.contract"])
             label_map = json.loads(meta["spdpose.label_map"])
