@@ -3,10 +3,12 @@
 The compute bound of a network is its GFLOP per instance divided by the GFLOP/s that a large
 float32 matrix product reaches here, measured in the same run. Usage:
 
-    .venv/bin/python benchmarks/bench_deformnet.py [--model FILE.onnx] [--runs 7] [--threads 2]
+    .venv/bin/python benchmarks/bench_deformnet.py [--model FILE.onnx ...] [--runs 7] [--threads 2]
 
 Without --model it builds the official-size network with random weights (needs PyTorch) and
-exports it with ``spdpose.train.export``. Prints a JSON summary on stdout.
+exports it twice with ``spdpose.train.export``: all rows of the last layers (the reference's
+graph) and only the selected category's rows (``--select-rows``, the export's default). Models
+are timed in turn within each round, so they see the same load. Prints JSON on stdout.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def time_session(session, batch: int, runs: int) -> list[float]:
 
 def main() -> None:  # noqa: D103
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", type=Path)
+    parser.add_argument("--model", type=Path, action="append")
     parser.add_argument("--runs", type=int, default=7)
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()
@@ -63,8 +65,8 @@ def main() -> None:  # noqa: D103
     from spdpose.model_info import inspect_model
 
     tmp = None
-    model = args.model
-    if model is None:
+    models = list(args.model or [])
+    if not models:
         import torch
 
         from spdpose.categories import CATEGORIES
@@ -73,34 +75,42 @@ def main() -> None:  # noqa: D103
 
         torch.manual_seed(0)
         tmp = tempfile.TemporaryDirectory()
-        model = Path(tmp.name) / "deformnet_official_random.onnx"
         priors = np.random.default_rng(0).uniform(-0.4, 0.4, (6, 1024, 3)).astype(np.float32)
-        export_network(DeformNet(), priors, model, categories=list(CATEGORIES),
-                       name="official-size-random")
-    gflop = inspect_model(model).gflop
-    session = DeformNetSession(model, threads=args.threads)
-    # Interleave the matrix-product and network measurements so both see the same load.
-    rates, t1, t4 = [], [], []
+        net = DeformNet()
+        for select in (False, True):
+            net.select_rows = select
+            path = Path(tmp.name) / f"official_random_{'selected' if select else 'all'}_rows.onnx"
+            export_network(net, priors, path, categories=list(CATEGORIES),
+                           name=f"official-size-random-{'selected' if select else 'all'}-rows")
+            models.append(path)
+    sessions = {str(m): (DeformNetSession(m, threads=args.threads), inspect_model(m).gflop)
+                for m in models}
+    # Interleave the matrix-product and network measurements so all see the same load.
+    rates: list[float] = []
+    t1: dict[str, list[float]] = {k: [] for k in sessions}
+    t4: dict[str, list[float]] = {k: [] for k in sessions}
     for _ in range(3):
         rates.append(matmul_gflops())
-        t1 += time_session(session, 1, args.runs)
-        t4 += time_session(session, 4, max(2, args.runs // 2))
+        for key, (session, _) in sessions.items():
+            t1[key] += time_session(session, 1, args.runs)
+            t4[key] += time_session(session, 4, max(2, args.runs // 2))
     rate = statistics.median(rates)
-    bound_ms = gflop / rate * 1e3
-    one = statistics.median(t1) * 1e3
-    four = statistics.median(t4) * 1e3 / 4
-    summary = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-        "threads": args.threads, "model": str(args.model or "official-size, random weights"),
-        "gflop_per_instance": round(gflop, 3), "matmul_gflops": round(rate, 1),
-        "compute_bound_ms_per_instance": round(bound_ms, 1),
-        "network_ms_per_instance_batch1": round(one, 1),
-        "network_ms_per_instance_batch4": round(four, 1),
-        "ratio_to_bound_batch1": round(one / bound_ms, 3),
-        "ratio_to_bound_batch4": round(four / bound_ms, 3),
-        "spread_ms_batch1": [round(min(t1) * 1e3, 1), round(max(t1) * 1e3, 1)],
-    }
-    print(json.dumps(summary, indent=2))
+    out = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+           "threads": args.threads, "matmul_gflops": round(rate, 1), "models": []}
+    for key, (_, gflop) in sessions.items():
+        bound_ms = gflop / rate * 1e3
+        one = statistics.median(t1[key]) * 1e3
+        four = statistics.median(t4[key]) * 1e3 / 4
+        out["models"].append({
+            "model": Path(key).name, "gflop_per_instance": round(gflop, 3),
+            "compute_bound_ms_per_instance": round(bound_ms, 1),
+            "network_ms_per_instance_batch1": round(one, 1),
+            "network_ms_per_instance_batch4": round(four, 1),
+            "ratio_to_bound_batch1": round(one / bound_ms, 3),
+            "ratio_to_bound_batch4": round(four / bound_ms, 3),
+            "spread_ms_batch1": [round(min(t1[key]) * 1e3, 1), round(max(t1[key]) * 1e3, 1)],
+        })
+    print(json.dumps(out, indent=2))
     if tmp is not None:
         tmp.cleanup()
 

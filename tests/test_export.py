@@ -105,7 +105,7 @@ def exported(tmp_path_factory):
     res = run_cli("export", "deformnet", ckpt, "--priors", priors, "-o", out)
     assert res.exit_code == 0, res.stderr
     return {"net": net, "onnx": out, "priors": np.load(priors), "log": res.stderr,
-            "ckpt": ckpt, "folder": folder}
+            "ckpt": ckpt, "folder": folder, "priors_path": priors}
 
 
 def test_export_verifies_within_tolerance(exported):
@@ -172,11 +172,35 @@ def test_pickle_that_runs_code_is_refused(tmp_path):
     assert "not a loadable weights-only checkpoint" in res.stderr
 
 
-def test_models_reports_the_official_compute(exported):
+def test_models_reports_the_official_compute(exported, tmp_path):
     from spdpose.model_info import inspect_model
 
+    # the default export computes only the selected category's rows of the last two layers:
+    # 5 x 1024 assignment rows and 5 x 3 deformation rows of 256 inputs fewer, over 1024 points
+    saved = 2 * (5 * 1024 * 256 * 1024 + 5 * 3 * 256 * 1024) / 1e9
     info = inspect_model(exported["onnx"])
-    assert info.gflop == pytest.approx(38.9, abs=0.05)  # reference-facts.md
+    res = run_cli("export", "deformnet", exported["ckpt"], "--priors", exported["priors_path"],
+                  "-o", tmp_path / "all.onnx", "--all-rows")
+    assert res.exit_code == 0, res.stderr
+    full = inspect_model(tmp_path / "all.onnx")
+    assert full.gflop == pytest.approx(38.9, abs=0.05)  # reference-facts.md
+    assert info.gflop == pytest.approx(full.gflop - saved, abs=1e-6)
+    assert full.metadata["spdpose.select_rows"] == "0" and info.metadata["spdpose.select_rows"] == "1"
     # the exporter shares equal initialisers (the three PReLU slopes start equal)
     n = sum(p.numel() for p in exported["net"].parameters())
     assert n - 2 <= info.n_params <= n
+
+
+def test_selected_rows_equal_the_full_layers():
+    torch.manual_seed(1)
+    full = DeformNet().eval()
+    sel = DeformNet(select_rows=True).eval()
+    sel.load_state_dict(full.state_dict())
+    g = torch.Generator().manual_seed(2)
+    x = (torch.randn(3, 1024, 3, generator=g) * 0.05, torch.randn(3, 3, 192, 192, generator=g),
+         torch.randint(0, 192 * 192, (3, 1024), generator=g), torch.tensor([0, 3, 5]),
+         torch.rand(3, 1024, 3, generator=g) - 0.5)
+    with torch.no_grad():
+        a_full, d_full = full(*x)
+        a_sel, d_sel = sel(*x)
+    assert (a_full - a_sel).abs().max() < 1e-5 and (d_full - d_sel).abs().max() < 1e-5

@@ -23,6 +23,9 @@ def register(app: typer.Typer) -> None:
             None, "--categories", help="Comma-separated category names in cat_id order "
             "(default: bottle,bowl,camera,can,laptop,mug)."),
         name: str | None = typer.Option(None, "--name", help="Model name for result documents."),
+        select_rows: bool = typer.Option(
+            True, "--select-rows/--all-rows", help="Compute only the selected category's rows "
+            "of the last layers (same outputs, fewer FLOPs) or all of them as the reference."),
     ) -> None:
         """Export a DeformNet checkpoint (official or spdpose's) with its priors, then verify
         that onnxruntime matches PyTorch within 1e-4.
@@ -35,7 +38,8 @@ def register(app: typer.Typer) -> None:
             from spdpose.train.export import VERIFY_TOLERANCE, export_checkpoint
 
             cats = [c.strip() for c in categories.split(",")] if categories else None
-            report = export_checkpoint(checkpoint, priors, output, categories=cats, name=name)
+            report = export_checkpoint(checkpoint, priors, output, categories=cats, name=name,
+                                       select_rows=select_rows)
             console.print(
                 f"wrote {report.path} ({report.n_params / 1e6:.2f} M parameters); "
                 f"max |PyTorch - onnxruntime|: assignment {report.max_abs_diff_assign:.2e}, "

@@ -149,6 +149,7 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
         model = onnx.load(str(tmp))
         meta = contract_metadata(categories, priors, crop_size=crop_size, n_pts=n_pts, name=name,
                                  description=description)
+        meta["spdpose.select_rows"] = "1" if getattr(net, "select_rows", False) else "0"
         meta.update(extra_metadata or {})
         del model.metadata_props[:]
         for k, v in meta.items():
@@ -156,8 +157,13 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
         onnx.save(model, str(tmp))
         # Verify on fresh inputs with a batch size other than the export's (dynamic batch).
         check = random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1)
+        # The reference is always the literal network (all rows, then the selection), so a
+        # graph-level saving is checked against it too.
+        selected = getattr(net, "select_rows", False)
+        net.select_rows = False
         with torch.no_grad():
             ref = [t.numpy() for t in net(*(torch.from_numpy(a) for a in check))]
+        net.select_rows = selected
         session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
         got = session.run(list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, check, strict=True)))
         diff_a = float(np.abs(got[0] - ref[0]).max())
@@ -175,8 +181,14 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
 
 
 def export_checkpoint(checkpoint: str | Path, priors_path: str | Path, out: str | Path, *,
-                      categories: list[str] | None = None, name: str | None = None) -> ExportReport:
-    """``spdpose export deformnet``: checkpoint + priors -> verified ONNX file."""
+                      categories: list[str] | None = None, name: str | None = None,
+                      select_rows: bool = True) -> ExportReport:
+    """``spdpose export deformnet``: checkpoint + priors -> verified ONNX file.
+
+    With ``select_rows`` the graph computes only the selected category's rows of the last
+    assignment and deformation layers (the same outputs, about 7 % fewer FLOPs at the official
+    size); the verification compares it with the literal network either way.
+    """
     from spdpose.train.network import DeformNet, DeformNetConfig
 
     checkpoint = Path(checkpoint)
@@ -189,7 +201,7 @@ def export_checkpoint(checkpoint: str | Path, priors_path: str | Path, out: str 
     if len(categories) != cfg.n_cat:
         raise InputError("--categories", f"{len(categories)} categories given, the network has "
                          f"{cfg.n_cat}")
-    net = DeformNet(cfg)
+    net = DeformNet(cfg, select_rows=select_rows)
     check_state_dict(state, {k: tuple(v.shape) for k, v in net.state_dict().items()}, checkpoint)
     net.load_state_dict(state, strict=True)
     priors = load_priors(priors_path, cfg.n_cat, cfg.nv_prior)

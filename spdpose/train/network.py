@@ -169,12 +169,20 @@ def _mlp(c_in: int, widths: tuple[int, ...], *, last_relu: bool = True,
 
 
 class DeformNet(nn.Module):
-    """Shape prior deformation network (Tian et al., ECCV 2020)."""
+    """Shape prior deformation network (Tian et al., ECCV 2020).
 
-    def __init__(self, cfg: DeformNetConfig | None = None):
+    Args:
+        cfg: sizes (default: the official network).
+        select_rows: compute only the selected category's rows of the last assignment and
+            deformation layers (the same function; about 2.7 GFLOP less per instance at the
+            official size). Off: all categories' rows, then the selection, as the reference.
+    """
+
+    def __init__(self, cfg: DeformNetConfig | None = None, select_rows: bool = False):
         super().__init__()
         cfg = cfg or DeformNetConfig()
         self.cfg = cfg
+        self.select_rows = select_rows
         self.n_cat = cfg.n_cat
         self.psp = PSPNet(cfg)
         self.instance_color = _mlp(cfg.psp_out, (cfg.color,))
@@ -213,14 +221,31 @@ class DeformNet(nn.Module):
         cat_global = self.category_global(cat_local)
         assign_feat = torch.cat([inst_local, inst_global.expand(-1, -1, n_pts),
                                  cat_global.expand(-1, -1, n_pts)], dim=1)
-        assign = self.assignment(assign_feat).view(bs, self.n_cat, nv, n_pts)
         deform_feat = torch.cat([cat_local, cat_global.expand(-1, -1, nv),
                                  inst_global.expand(-1, -1, nv)], dim=1)
+        if self.select_rows:
+            assign = _selected_rows(self.assignment, assign_feat, cat_id, self.n_cat, nv)
+            deltas = _selected_rows(self.deformation, deform_feat, cat_id, self.n_cat, 3)
+            return assign.transpose(1, 2), deltas.transpose(1, 2)
+        assign = self.assignment(assign_feat).view(bs, self.n_cat, nv, n_pts)
         deltas = self.deformation(deform_feat).view(bs, self.n_cat, 3, nv)
         rows = torch.arange(bs, device=points.device)
         assign = assign[rows, cat_id].transpose(1, 2)
         deltas = deltas[rows, cat_id].transpose(1, 2)
         return assign, deltas
+
+
+def _selected_rows(head: nn.Sequential, feat: torch.Tensor, cat_id: torch.Tensor, n_cat: int,
+                   rows: int) -> torch.Tensor:
+    """The head on ``feat`` (B, C, N) with its last 1x1 layer restricted to the block of rows
+    of each sample's category: (B, rows, N). Row block c is rows c*rows .. (c+1)*rows - 1, as
+    in the reference's view of the full output.
+    """
+    hidden = head[:-1](feat)
+    last = head[-1]
+    weight = last.weight.view(n_cat, rows, -1)[cat_id]
+    bias = last.bias.view(n_cat, rows)[cat_id]
+    return torch.bmm(weight, hidden) + bias.unsqueeze(2)
 
 
 def reference_key_shapes(cfg: DeformNetConfig | None = None) -> dict[str, tuple[int, ...]]:
