@@ -168,14 +168,17 @@ def _mug(rng: np.random.Generator, seg: int) -> tuple[Mesh, dict[str, float]]:
 
 
 def _laptop(rng: np.random.Generator, seg: int) -> tuple[Mesh, dict[str, float]]:
-    w = 1.0
-    d = _u(rng, 0.6, 0.85)
+    # The hinge runs along z, so the laptop's width is its z extent and its depth (front to
+    # back) its x extent; real laptops are wider than deep (the official prior: z > x).
+    width = 1.0
+    d = _u(rng, 0.6, 0.85)  # depth over width
     tb = _u(rng, 0.02, 0.05)
     ts = _u(rng, 0.01, 0.03)
-    ls = w * _u(rng, 0.85, 1.0)
+    ls = d * _u(rng, 0.85, 1.0)
     lean = np.radians(_u(rng, -5.0, 45.0))  # opening angle = 90 deg + lean
     wedge = _u(rng, 0.15, 0.5)  # the base thins towards the front (+x)
-    base = box(np.array([w, tb, d]), np.array([0.0, tb / 2.0, 0.0]))
+    w = d  # the base's x extent
+    base = box(np.array([w, tb, width]), np.array([0.0, tb / 2.0, 0.0]))
     bv = base.vertices.copy()
     bv[(bv[:, 0] > 0) & (bv[:, 1] > tb / 2.0), 1] = tb * (1.0 - wedge)
     base = Mesh(bv, base.triangles, base.flat)
@@ -184,7 +187,7 @@ def _laptop(rng: np.random.Generator, seg: int) -> tuple[Mesh, dict[str, float]]
     hinge = np.array([-w / 2.0 + ts, tb, 0.0])
     centre = hinge + up * (ls / 2.0) - normal * (ts / 2.0)
     rot = np.stack([normal, up, [0.0, 0.0, 1.0]], axis=1)
-    screen = box(np.array([ts, ls, d * _u(rng, 0.96, 1.0)])).transformed(rot, centre)
+    screen = box(np.array([ts, ls, width * _u(rng, 0.96, 1.0)])).transformed(rot, centre)
     params = {"depth": d, "base_thickness": tb, "wedge": wedge, "screen_thickness": ts,
               "screen_length": ls,
               "opening_deg": 90.0 + float(np.degrees(lean))}

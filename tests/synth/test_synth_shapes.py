@@ -72,6 +72,9 @@ def test_category_conventions():
         screen = s.mesh.vertices[s.mesh.triangles[a:b].ravel()]
         assert screen[:, 0].mean() < -0.1  # screen at -x
         assert s.params["opening_deg"] >= 85
+        a, b = s.mesh.parts["base"]
+        base = s.mesh.vertices[s.mesh.triangles[a:b].ravel()]
+        assert np.ptp(base[:, 2]) > 1.1 * np.ptp(base[:, 0])  # wider (along the hinge) than deep
     for s in _shapes("camera"):
         a, b = s.mesh.parts["lens"]
         lens = s.mesh.vertices[s.mesh.triangles[a:b].ravel()]
