@@ -5,8 +5,10 @@ from pathlib import Path
 import pytest
 
 from spdpose.camera import PRESETS
+from spdpose.nocs_files import read_instance_mask
+from spdpose.preprocess import mask_bbox
 
-from .onnx_models import build_tiny_deformnet
+from .onnx_models import build_colour_segmenter, build_tiny_deformnet
 from .scenes import standard_scene, write_frame
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -30,4 +32,19 @@ def shared_data(*parts: str) -> Path:
     path = SHARED_DATA.joinpath(*parts)
     if not path.exists():
         pytest.skip(f"shared data {path} is absent")
+    return path
+
+
+@pytest.fixture(scope="session")
+def scene_segmenter(box_scene, tmp_path_factory) -> Path:
+    """A segmenter-contract model that finds the box scene's laptop, mug and can."""
+    ids = read_instance_mask(box_scene["mask"])
+    boxes = []
+    for k in range(1, 5):
+        y1, x1, y2, x2 = mask_bbox(ids == k)
+        boxes.append([x1, y1, x2, y2])
+    path = tmp_path_factory.mktemp("seg") / "seg.onnx"
+    # labels: 5 laptop, 6 mug, 4 can, 99 unmapped (dropped although it scores best)
+    build_colour_segmenter(path, [40, 80, 120, 160], boxes, [5, 6, 4, 99], [0.95, 0.9, 0.8, 0.99],
+                           {"4": "can", "5": "laptop", "6": "mug"}, 480, 640)
     return path

@@ -12,7 +12,6 @@ from spdpose.preprocess import mask_bbox
 from spdpose.segment import OnnxSegmenter, load_detections, rle_decode, rle_encode
 
 from .cli_runner import run_cli
-from .onnx_models import build_colour_segmenter
 
 
 def test_rle_round_trip_and_hand_example():
@@ -27,20 +26,6 @@ def test_rle_round_trip_and_hand_example():
     np.testing.assert_array_equal(rle_decode(**rle_encode(r)), r)
     with pytest.raises(ValueError):
         rle_decode([2, 2], [1, 2])
-
-
-@pytest.fixture(scope="module")
-def scene_segmenter(box_scene, tmp_path_factory):
-    ids = read_instance_mask(box_scene["mask"])
-    boxes = []
-    for k in range(1, 5):
-        y1, x1, y2, x2 = mask_bbox(ids == k)
-        boxes.append([x1, y1, x2, y2])
-    path = tmp_path_factory.mktemp("seg") / "seg.onnx"
-    # labels: 5 laptop, 6 mug, 4 can, 99 unmapped (dropped although it scores best)
-    build_colour_segmenter(path, [40, 80, 120, 160], boxes, [5, 6, 4, 99], [0.95, 0.9, 0.8, 0.99],
-                           {"4": "can", "5": "laptop", "6": "mug"}, 480, 640)
-    return path
 
 
 def test_segmenter_detections(box_scene, scene_segmenter):

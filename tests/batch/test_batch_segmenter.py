@@ -4,10 +4,9 @@ import json
 import shutil
 
 from ..cli_runner import run_cli
-from ..test_segment import scene_segmenter  # noqa: F401 - the fixture
 
 
-def test_batch_with_segmenter_equals_predict(box_scene, scene_segmenter, tiny_model,  # noqa: F811
+def test_batch_with_segmenter_equals_predict(box_scene, scene_segmenter, tiny_model,
                                             tmp_path):
     folder = tmp_path / "frames" / "rgb_depth"
     (folder / "rgb").mkdir(parents=True)
