@@ -54,6 +54,12 @@ class FrameFiles:
                 raise InputError(masks, "instance labels missing: pass --meta or --labels")
         return replace(self, masks=masks, meta=meta)
 
+    def uses_segmenter(self, have_segmenter: bool) -> bool:
+        """Whether detections come from a segmenter: one is given and neither masks nor a
+        detections file are.
+        """
+        return have_segmenter and self.masks is None and self.detections is None
+
     def record(self) -> dict:
         """The optional input paths for the result document."""
         return {k: (str(v) if v is not None else None) for k, v in
@@ -79,7 +85,7 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
         The frame's result and its rendered files.
     """
     t0 = time.perf_counter()
-    use_segmenter = segmenter is not None and files.masks is None and files.detections is None
+    use_segmenter = files.uses_segmenter(segmenter is not None)
     if not use_segmenter:
         files = files.with_companions()
     frame = load_frame(files.rgb, files.depth, intrinsics, depth_scale=depth_scale,

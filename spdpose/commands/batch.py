@@ -10,7 +10,12 @@ from pathlib import Path
 
 import typer
 
-from spdpose.commands.common import stderr_console, user_errors
+from spdpose.commands.common import (
+    check_output_and_detection_options,
+    deformnet_or_default,
+    stderr_console,
+    user_errors,
+)
 from spdpose.errors import InputError
 
 
@@ -115,18 +120,8 @@ def register(app: typer.Typer) -> None:
 
         console = stderr_console(quiet)
         with user_errors(console):
-            if model is not None and nocs_maps:
-                raise InputError(None, "give either --model or --nocs-maps, not both")
-            if model is None and not nocs_maps:
-                from spdpose.models import default_deformnet
-
-                model = default_deformnet()
-                if model is None:
-                    raise InputError(
-                        None, "no DeformNet model: pass --model FILE.onnx or --nocs-maps "
-                        "(this installation has no bundled default model)")
-            if ply_frame not in ("nocs", "camera"):
-                raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
+            model = deformnet_or_default(model, nocs_maps, "--nocs-maps")
+            check_output_and_detection_options(ply_frame, score_threshold, max_objects)
             if workers < 1:
                 raise InputError("--workers", f"must be at least 1, got {workers}")
             if engine not in ("local", "ray"):
@@ -152,10 +147,6 @@ def register(app: typer.Typer) -> None:
                 from spdpose.segment import OnnxSegmenter
 
                 OnnxSegmenter(segmenter, threads=1)
-            if max_objects is not None and max_objects < 1:
-                raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
-            if not 0.0 <= score_threshold <= 1.0:
-                raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")
             config = WorkConfig(
                 model=str(model) if model is not None else None, nocs_maps=nocs_maps,
                 intrinsics=spec, depth_scale=depth_scale, seed=seed, threads=threads,

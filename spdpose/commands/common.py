@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -25,3 +26,44 @@ def user_errors(console: Console) -> Iterator[None]:
     except SpdposeError as err:
         console.print(Text.assemble(("error: ", "bold red"), str(err)), soft_wrap=True)
         raise typer.Exit(2) from None
+
+
+def deformnet_or_default(model: Path | None, nocs: bool, nocs_usage: str) -> Path | None:
+    """The DeformNet to load: ``model``, else the bundled default; None with NOCS maps.
+
+    Args:
+        model: the ``--model`` option.
+        nocs: whether NOCS maps replace the network.
+        nocs_usage: how that option is written, for messages (``--nocs-map FILE``).
+
+    Raises:
+        InputError: both were given, or neither and no default model is installed.
+    """
+    from spdpose.errors import InputError
+
+    if model is not None and nocs:
+        raise InputError(None, f"give either --model or {nocs_usage.split()[0]}, not both")
+    if nocs:
+        return None
+    if model is None:
+        from spdpose.models import default_deformnet
+
+        model = default_deformnet()
+        if model is None:
+            raise InputError(
+                None, f"no DeformNet model: pass --model FILE.onnx or {nocs_usage} "
+                "(this installation has no bundled default model)")
+    return model
+
+
+def check_output_and_detection_options(ply_frame: str, score_threshold: float,
+                                       max_objects: int | None) -> None:
+    """Refuse bad ``--ply-frame``, ``--score-threshold`` and ``--max-objects`` values."""
+    from spdpose.errors import InputError
+
+    if ply_frame not in ("nocs", "camera"):
+        raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
+    if max_objects is not None and max_objects < 1:
+        raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
+    if not 0.0 <= score_threshold <= 1.0:
+        raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")

@@ -10,7 +10,12 @@ import typer
 from rich.table import Table
 
 from spdpose.camera import resolve_intrinsics
-from spdpose.commands.common import stderr_console, user_errors
+from spdpose.commands.common import (
+    check_output_and_detection_options,
+    deformnet_or_default,
+    stderr_console,
+    user_errors,
+)
 from spdpose.errors import InputError
 
 
@@ -88,27 +93,13 @@ def register(app: typer.Typer) -> None:
 
         console = stderr_console(quiet)
         with user_errors(console):
-            if model is not None and nocs_map is not None:
-                raise InputError(None, "give either --model or --nocs-map, not both")
-            if model is None and nocs_map is None:
-                from spdpose.models import default_deformnet
-
-                model = default_deformnet()
-                if model is None:
-                    raise InputError(
-                        None, "no DeformNet model: pass --model FILE.onnx or --nocs-map FILE "
-                        "(this installation has no bundled default model)")
-            if ply_frame not in ("nocs", "camera"):
-                raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
+            model = deformnet_or_default(model, nocs_map is not None, "--nocs-map FILE")
+            check_output_and_detection_options(ply_frame, score_threshold, max_objects)
             to_folder = output not in (None, "-")
             if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")
-            if max_objects is not None and max_objects < 1:
-                raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
-            if not 0.0 <= score_threshold <= 1.0:
-                raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")
             files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map, detections)
-            if segmenter is None or masks is not None or detections is not None:
+            if not files.uses_segmenter(segmenter is not None):
                 files = files.with_companions()
                 if masks is None and detections is None:
                     console.print(f"using masks {files.masks}"
@@ -116,8 +107,7 @@ def register(app: typer.Typer) -> None:
                                   markup=False)
             intr, source = resolve_intrinsics(rgb, intrinsics, camera, fx, fy, cx, cy)
             t0 = time.perf_counter()
-            predictor = Predictor(model if nocs_map is None else None, threads=threads,
-                                  max_window=max_window)
+            predictor = Predictor(model, threads=threads, max_window=max_window)
             seg = OnnxSegmenter(segmenter, threads=threads) if segmenter is not None else None
             load_ms = 1e3 * (time.perf_counter() - t0)
             options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
