@@ -131,3 +131,10 @@ def test_camera_preset_and_explicit_numbers_agree(frame):
     twice = run_cli("predict", frame["rgb"], frame["depth"], "--nocs-map", frame["coord"],
                     "--camera", "real275", "--fx", "1")
     assert twice.exit_code == 2 and "once" in twice.stderr
+
+
+def test_quiet_keeps_the_error_line(frame):
+    frame["depth"].unlink()
+    res = run_cli("predict", frame["rgb"], frame["depth"], "--nocs-map", frame["coord"], "-q")
+    assert res.exit_code == 2
+    assert res.stderr.startswith("error: ") and str(frame["depth"]) in res.stderr

@@ -24,7 +24,9 @@ def user_errors(console: Console) -> Iterator[None]:
     try:
         yield
     except SpdposeError as err:
-        console.print(Text.assemble(("error: ", "bold red"), str(err)), soft_wrap=True)
+        # --quiet silences logs, never the reason for exit code 2.
+        out = stderr_console() if console.quiet else console
+        out.print(Text.assemble(("error: ", "bold red"), str(err)), soft_wrap=True)
         raise typer.Exit(2) from None
 
 
