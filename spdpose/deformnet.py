@@ -161,5 +161,5 @@ class DeformNetSession:
              "prior": prior},
         )
         shape = prior + deltas
-        nocs = np.matmul(softmax(assign.astype(np.float32), axis=2), shape)
+        nocs = np.matmul(softmax(np.asarray(assign, np.float32), axis=2), shape)
         return DeformOutput(nocs=nocs, shape=shape)
