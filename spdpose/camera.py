@@ -37,7 +37,11 @@ class Intrinsics:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise InputError(None, f"intrinsics {name} must be a number, got {value!r}")
-            if not math.isfinite(value):
+            try:
+                finite = math.isfinite(value)
+            except OverflowError:  # an integer too large for a float
+                raise InputError(None, f"intrinsics {name} is too large") from None
+            if not finite:
                 raise InputError(None, f"intrinsics {name} is not finite ({value})")
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(
@@ -62,7 +66,13 @@ class Intrinsics:
         return {k: v for k, v in asdict(self).items() if v is not None}
 
     def check_image(self, width: int, height: int, source: str | Path | None = None) -> None:
-        """Raise InputError when these intrinsics cannot belong to a width x height image."""
+        """Raise InputError when these intrinsics cannot belong to a width x height image.
+
+        Args:
+            source: where they came from, for the message: a path, or an intrinsics source as
+                :func:`resolve_intrinsics` gives it (``file:PATH``, ``preset:NAME``, ``options``).
+        """
+        source = _source_label(source)
         if self.width is not None and self.height is not None and (
             (self.width, self.height) != (width, height)
         ):
@@ -77,6 +87,18 @@ class Intrinsics:
                 f"principal point ({self.cx:g}, {self.cy:g}) lies outside the "
                 f"{width}x{height} image",
             )
+
+
+def _source_label(source: str | Path | None) -> str | None:
+    """An intrinsics source as a message names it: the file, the preset option or the options."""
+    if source is None:
+        return None
+    text = str(source)
+    if text.startswith("file:"):
+        return text[len("file:"):]
+    if text.startswith("preset:"):
+        return f"--camera {text[len('preset:'):]}"
+    return "--fx/--fy/--cx/--cy" if text == "options" else text
 
 
 #: Camera presets of the NOCS datasets.
@@ -97,8 +119,9 @@ def preset(name: str) -> Intrinsics:
 def _from_matrix(values: object, source: Path, width=None, height=None) -> Intrinsics:
     try:
         k = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(source, "camera matrix holds non-numeric values") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(source, "camera matrix holds non-numeric values or is not a 3x3 "
+                         "matrix of numbers") from None
     if k.shape == (9,):
         k = k.reshape(3, 3)
     if k.shape != (3, 3):
@@ -141,11 +164,12 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
     if not path.is_file():
         raise InputError(path, "intrinsics file not found")
     if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as err:
-            raise InputError(path, f"not a readable .npy array ({err})") from None
-        return _from_matrix(arr, path)
+        from spdpose.images import load_npy
+
+        arr = load_npy(path)
+        if arr.size > 9:  # before anything of it is read
+            raise InputError(path, f"camera matrix must be 3x3, got shape {arr.shape}")
+        return _from_matrix(np.array(arr), path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
@@ -154,6 +178,8 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
         raise InputError(path, "intrinsics file is empty")
     try:
         doc = json.loads(text)
+    except RecursionError:
+        raise InputError(path, "not valid JSON (nested too deeply)") from None
     except json.JSONDecodeError:
         try:
             numbers = [float(tok) for tok in text.replace(",", " ").split()]
@@ -170,7 +196,7 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
     if "intrinsic_matrix" in doc:  # Open3D stores K column-major
         try:
             k = np.asarray(doc["intrinsic_matrix"], dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise InputError(path, "intrinsic_matrix holds non-numeric values") from None
         if k.shape != (9,):
             raise InputError(path, f"intrinsic_matrix must hold 9 numbers, got shape {k.shape}")

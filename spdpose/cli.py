@@ -21,7 +21,7 @@ def _version(value: bool) -> None:
 
 def build_app() -> typer.Typer:
     """Assemble the Typer application from the command modules."""
-    from spdpose.commands import batch, evaluate, export, models, predict, synth, train
+    from spdpose.commands import batch, bench, evaluate, export, models, predict, synth, train
 
     app = typer.Typer(
         name="spdpose",
@@ -39,7 +39,7 @@ def build_app() -> typer.Typer:
     ) -> None:
         """Category-level 6D pose, size and shape from RGB-D (Shape Prior Deformation)."""
 
-    for module in (predict, batch, evaluate, synth, export, models, train):
+    for module in (predict, batch, evaluate, synth, export, models, train, bench):
         module.register(app)
     return app
 

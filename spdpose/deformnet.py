@@ -95,10 +95,11 @@ class DeformNetSession:
     Args:
         path: the ``.onnx`` file.
         threads: intra-op threads of onnxruntime (0: its default, all cores).
+        device: ``cpu`` or ``cuda`` (onnxruntime-gpu's CUDA provider).
     """
 
-    def __init__(self, path: str | Path, threads: int = 0):
-        opened = open_model(path, KIND, "a DeformNet model", threads=threads)
+    def __init__(self, path: str | Path, threads: int = 0, *, device: str = "cpu"):
+        opened = open_model(path, KIND, "a DeformNet model", threads=threads, device=device)
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
         meta = opened.metadata
         missing = [k for k in REQUIRED_METADATA if k not in meta]

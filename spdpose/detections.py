@@ -36,6 +36,31 @@ class Detection:
     bbox: tuple[int, int, int, int]
 
 
+def integer_id(value: object) -> int | None:
+    """An instance id from a labels or detections file: an integer (or a JSON number or string
+    that is one), else None.
+    """
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, float):
+        return int(value) if value.is_integer() else None  # NaN and inf are not integers
+    try:
+        return int(value)  # int, numpy integer, or a string of digits
+    except (TypeError, ValueError):
+        return None
+
+
+def unit_score(value: object) -> float | None:
+    """A detection score: a finite number in [0, 1] as float, else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        score = float(value)
+    except OverflowError:  # an integer too large for a float
+        return None
+    return score if math.isfinite(score) and 0.0 <= score <= 1.0 else None
+
+
 def _labels_from_json(path: Path) -> dict[int, tuple[str, float]]:
     if not path.is_file():
         raise InputError(path, "labels file not found")
@@ -43,6 +68,8 @@ def _labels_from_json(path: Path) -> dict[int, tuple[str, float]]:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise InputError(path, f"not valid JSON ({err})") from None
+    except RecursionError:
+        raise InputError(path, "not valid JSON (nested too deeply)") from None
     items: list[tuple[object, object]]
     if isinstance(doc, dict):
         items = list(doc.items())
@@ -56,10 +83,9 @@ def _labels_from_json(path: Path) -> dict[int, tuple[str, float]]:
         raise InputError(path, "labels must be a JSON object or list")
     labels: dict[int, tuple[str, float]] = {}
     for key, value in items:
-        try:
-            inst = int(key)
-        except (TypeError, ValueError):
-            raise InputError(path, f"instance id {key!r} is not an integer") from None
+        inst = integer_id(key)
+        if inst is None:
+            raise InputError(path, f"instance id {key!r} is not an integer")
         if isinstance(value, str):
             category, score = value, 1.0
         elif isinstance(value, dict) and isinstance(value.get("category"), str):
@@ -73,11 +99,12 @@ def _labels_from_json(path: Path) -> dict[int, tuple[str, float]]:
                 path, f"instance {inst}: unknown category {category!r} "
                 f"(known: {', '.join(CATEGORIES)})"
             )
-        if isinstance(score, bool) or not isinstance(score, (int, float)) or not (
-            math.isfinite(score) and 0.0 <= score <= 1.0
-        ):
+        checked = unit_score(score)
+        if checked is None:
             raise InputError(path, f"instance {inst}: score must be a number in [0, 1]")
-        labels[inst] = (category, float(score))
+        if inst in labels:
+            raise InputError(path, f"instance id {inst} appears twice")
+        labels[inst] = (category, checked)
     return labels
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
@@ -16,6 +17,10 @@ CAMERA25_NO_DEPTH = 32001
 # Refuse images whose decoded size would not fit comfortably in memory (a 12000x9000 RGB frame).
 MAX_PIXELS = 64_000_000
 
+#: Image files larger than this are refused before they are read (a 64-Mpixel 16-bit RGBA PNG
+#: stored without compression is 512 MiB).
+MAX_IMAGE_BYTES = 1 << 30
+
 
 def _check_file(path: Path, what: str) -> None:
     if not path.exists():
@@ -26,25 +31,116 @@ def _check_file(path: Path, what: str) -> None:
         raise InputError(path, f"{what} file is empty")
 
 
+#: JPEG start-of-frame markers (baseline, progressive, lossless, ...); not DHT, JPG or DAC.
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def _jpeg_size(fh: BinaryIO) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's start-of-frame segment, reading only the marker segments
+    before it (EXIF thumbnails are skipped with their APP segment); None when there is none.
+    """
+    fh.seek(2)
+    while True:
+        marker = fh.read(2)
+        while len(marker) == 2 and marker[0] == 0xFF and marker[1] == 0xFF:  # fill bytes
+            marker = marker[1:] + fh.read(1)
+        if len(marker) < 2 or marker[0] != 0xFF or marker[1] == 0xDA:  # corrupt, or scan data
+            return None
+        if marker[1] == 0x01 or 0xD0 <= marker[1] <= 0xD7:  # markers without a length
+            continue
+        head = fh.read(2)
+        if len(head) < 2:
+            return None
+        length = int.from_bytes(head, "big")
+        if marker[1] in _JPEG_SOF:
+            sof = fh.read(5)
+            if len(sof) < 5:
+                return None
+            return int.from_bytes(sof[3:5], "big"), int.from_bytes(sof[1:3], "big")
+        fh.seek(max(length - 2, 0), 1)
+
+
+def _image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) of a PNG or JPEG from its header, without decoding; None otherwise."""
+    with open(path, "rb") as fh:
+        header = fh.read(24)
+        if header.startswith(b"\x89PNG\r\n\x1a\n") and len(header) == 24:
+            # Width and height sit at fixed offsets in the IHDR chunk, which comes first.
+            return int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")
+        if header.startswith(b"\xff\xd8"):
+            return _jpeg_size(fh)
+    return None
+
+
+def _png_chunks_fit(data: np.ndarray) -> bool:
+    """Whether every chunk of a PNG up to its (empty) IEND lies inside the file. OpenCV allocates
+    a chunk's declared length before reading it: a 150-byte file could claim 3 GB.
+
+    Args:
+        data: the file's bytes (uint8), starting with the PNG signature.
+    """
+    pos, end = 8, data.size
+    while pos + 8 <= end:
+        length = int.from_bytes(data[pos:pos + 4].tobytes(), "big")
+        if pos + 12 + length > end:
+            return False
+        if data[pos + 4:pos + 8].tobytes() == b"IEND":
+            return length == 0  # OpenCV reads on past an IEND that claims data
+        pos += 12 + length
+    return False
+
+
 def imread(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED, what: str = "image") -> np.ndarray:
     """``cv2.imread`` that raises InputError instead of returning None.
 
     Reads through a byte buffer so that paths with spaces or non-ASCII characters work everywhere.
+    Files over :data:`MAX_IMAGE_BYTES` are refused unread, and PNG or JPEG images of more than
+    :data:`MAX_PIXELS` pixels before they are decoded (from their headers).
     """
     path = Path(path)
     _check_file(path, what)
-    data = np.fromfile(path, dtype=np.uint8)
-    header = data[:32].tobytes()
-    if header.startswith(b"\x89PNG"):
-        # Width and height sit at fixed offsets in a PNG's IHDR; refuse huge frames before decoding.
-        w = int.from_bytes(header[16:20], "big")
-        h = int.from_bytes(header[20:24], "big")
-        if w * h > MAX_PIXELS:
-            raise InputError(path, f"{w}x{h} image is larger than {MAX_PIXELS} pixels")
+    n_bytes = path.stat().st_size
+    if n_bytes > MAX_IMAGE_BYTES:
+        raise InputError(path, f"{what} file of {n_bytes} bytes is larger than the "
+                         f"{MAX_IMAGE_BYTES} bytes allowed")
+    try:
+        size = _image_size(path)
+        if size is not None and size[0] * size[1] > MAX_PIXELS:
+            raise InputError(path, f"{size[0]}x{size[1]} image is larger than {MAX_PIXELS} pixels")
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as err:
+        raise InputError(path, f"cannot read {what} ({err.strerror or err})") from None
+    if data[:8].tobytes() == b"\x89PNG\r\n\x1a\n" and not _png_chunks_fit(data):
+        raise InputError(path, f"not a readable {what} (truncated or corrupt PNG: a chunk "
+                         "extends past the end of the file)")
     img = cv2.imdecode(data, flags)
     if img is None or img.size == 0:
         raise InputError(path, f"not a readable {what} (corrupt or unsupported format)")
+    if img.shape[0] * img.shape[1] > MAX_PIXELS:  # formats whose header is not read above
+        raise InputError(path, f"{img.shape[1]}x{img.shape[0]} image is larger than "
+                         f"{MAX_PIXELS} pixels")
     return img
+
+
+def load_npy(path: str | Path) -> np.ndarray:
+    """A ``.npy`` array, memory-mapped: nothing is read until it is used, so its shape can be
+    checked first; never unpickled.
+
+    Raises:
+        InputError: the file is not a readable ``.npy`` array.
+    """
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from None
+    if magic != b"\x93NUMPY":
+        raise InputError(path, "not a .npy array (no NUMPY header)")
+    try:
+        return np.load(path, allow_pickle=False, mmap_mode="r")
+    except Exception as err:  # noqa: BLE001 - numpy raises ValueError, OSError, EOFError and
+        # tokenize.TokenError (a malformed header) for a foreign file: all are bad input
+        raise InputError(path, f"not a readable .npy array ({err})") from None
 
 
 def read_rgb(path: str | Path, warnings: list[str] | None = None) -> np.ndarray:
@@ -124,10 +220,7 @@ def read_depth(path: str | Path, depth_scale: float = 1000.0) -> DepthImage:
         raise InputError("--depth-scale", f"must be a positive number, got {depth_scale}")
     if path.suffix.lower() == ".npy":
         _check_file(path, "depth")
-        try:
-            arr = np.load(path, allow_pickle=False, mmap_mode="r")
-        except (ValueError, OSError, EOFError) as err:
-            raise InputError(path, f"not a readable .npy array ({err})") from None
+        arr = load_npy(path)
         if arr.ndim == 3 and arr.shape[2] == 1:
             arr = arr[:, :, 0]
         if arr.ndim != 2:

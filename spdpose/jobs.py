@@ -13,7 +13,7 @@ from spdpose.nocs_files import companion_file, read_nocs_map
 from spdpose.outputs import OutputOptions, render_outputs
 from spdpose.pipeline import Predictor, load_frame
 from spdpose.results import FrameResult
-from spdpose.segment import OnnxSegmenter, load_detections
+from spdpose.segment import Segmenter, load_detections
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,13 @@ class FrameFiles:
                 raise InputError(masks, "instance labels missing: pass --meta or --labels")
         return replace(self, masks=masks, meta=meta)
 
+    def has_own_detections(self) -> bool:
+        """Whether the frame brings its detections: masks or a detections file given, or an
+        ``NNNN_mask.png`` companion beside the colour image.
+        """
+        return (self.masks is not None or self.detections is not None
+                or companion_file(self.rgb, "_mask.png") is not None)
+
     def uses_segmenter(self, have_segmenter: bool) -> bool:
         """Whether detections come from a segmenter: one is given and neither masks nor a
         detections file are.
@@ -70,7 +77,7 @@ class FrameFiles:
 def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsics, *,
                   intrinsics_source: str = "given", depth_scale: float = 1000.0, seed: int = 0,
                   options: OutputOptions | None = None, timings: bool = True,
-                  segmenter: OnnxSegmenter | None = None, score_threshold: float = 0.5,
+                  segmenter: Segmenter | None = None, score_threshold: float = 0.5,
                   max_objects: int | None = None) -> tuple[FrameResult, dict[str, bytes]]:
     """Read a frame, detect or read its instances, predict, and render its output files in
     memory.
@@ -94,7 +101,7 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
     coords = read_nocs_map(files.nocs_map) if files.nocs_map is not None else None
     t1 = time.perf_counter()
     if use_segmenter:
-        detections = segmenter.detect(frame.rgb, score_threshold=score_threshold,
+        detections = segmenter.detect(frame.rgb, frame.depth.metres, score_threshold=score_threshold,
                                       max_objects=max_objects)
     elif files.detections is not None:
         detections = load_detections(files.detections, size, score_threshold=score_threshold,

@@ -45,7 +45,7 @@ def read_instance_mask(path: str | Path) -> np.ndarray:
         (H, W) int32 ids as stored (background stays 0 or 255); :func:`instance_ids` lists the
         instances.
     """
-    img = imread(path, cv2.IMREAD_UNCHANGED)
+    img = imread(path, cv2.IMREAD_UNCHANGED, "mask")
     if img.ndim == 3:
         if img.shape[2] < 3:
             raise InputError(path, f"mask has {img.shape[2]} channels; expected 1, 3 or 4")
@@ -140,7 +140,7 @@ def encode_nocs_map(coords: np.ndarray, valid: np.ndarray | None = None) -> np.n
 
 def read_nocs_map(path: str | Path) -> np.ndarray:
     """Read a NOCS coordinate PNG; returns (H, W, 3) float64 NOCS coordinates."""
-    img = imread(path, cv2.IMREAD_UNCHANGED)
+    img = imread(path, cv2.IMREAD_UNCHANGED, "NOCS map")
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise InputError(path, "NOCS map must be a 3-channel colour image")
     if img.dtype != np.uint8:

@@ -5,6 +5,7 @@ every model kind shares (the file exists, loads, and is of the expected kind).
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,20 +29,62 @@ class OpenedModel:
     sha256: str
 
 
-def open_model(path: str | Path, kind: str, what: str, *, threads: int = 0) -> OpenedModel:
-    """Load ``path`` with onnxruntime and check that its ``spdpose.kind`` is ``kind``.
+#: ``--device`` values and the onnxruntime execution providers each asks for, best first.
+DEVICES = {"cpu": ["CPUExecutionProvider"],
+           "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"]}
+
+
+def providers_for(device: str) -> list[str]:
+    """The onnxruntime providers of a ``--device`` value (``cpu``, ``cuda``).
+
+    Raises:
+        InputError: an unknown device, or ``cuda`` without onnxruntime's CUDA provider (the
+            ``onnxruntime-gpu`` package).
+    """
+    import onnxruntime as ort
+
+    if device not in DEVICES:
+        raise InputError("--device", f"must be one of {', '.join(DEVICES)}, got {device!r}")
+    if device == "cuda" and "CUDAExecutionProvider" not in ort.get_available_providers():
+        raise InputError("--device", "cuda needs onnxruntime's CUDA provider: install the "
+                         "onnxruntime-gpu package in place of onnxruntime (this one has "
+                         f"{', '.join(ort.get_available_providers())})")
+    return list(DEVICES[device])
+
+
+def _load_failure(err: Exception, ort_version: str) -> str:
+    """The reason onnxruntime gives for refusing a file, in one line, without C++ source locations."""
+    text = " ".join(str(err).split())
+    newer = re.search(r"Opset (\d+) is under development.*?till opset (\d+)", text)
+    if newer:
+        return (f"it needs ONNX opset {newer.group(1)}, newer than onnxruntime {ort_version} "
+                f"supports (up to {newer.group(2)}); export it with an older opset or upgrade "
+                "onnxruntime")
+    text = re.sub(r"^\[ONNXRuntimeError\] : \d+ : \w+ : ", "", text)
+    text = re.sub(r"^Load model from .*? failed:", "", text)
+    text = re.sub(r"/onnxruntime_src/\S+:\d+ .*?\) ", "", text)  # source file and signature
+    return text.strip()[:200] or type(err).__name__
+
+
+def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, threads: int = 0,
+               device: str = "cpu") -> OpenedModel:
+    """Load ``path`` with onnxruntime and check that its ``spdpose.kind`` is ``kind`` (or one
+    of several).
 
     Args:
         path: the ``.onnx`` file.
         kind: the expected ``spdpose.kind`` (``deformnet``, ``segmenter``).
         what: the kind in words for messages ("a DeformNet model", "a segmenter").
         threads: intra-op threads (0: onnxruntime's default, all cores).
+        device: ``cpu`` (default) or ``cuda`` (onnxruntime's CUDA provider, CPU for the rest).
 
     Raises:
-        InputError: the file is missing, not loadable, or of another kind.
+        InputError: the file is missing, not loadable, or of another kind; ``cuda`` without
+            the onnxruntime-gpu package.
     """
     import onnxruntime as ort
 
+    providers = providers_for(device)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "model file not found")
@@ -52,13 +95,13 @@ def open_model(path: str | Path, kind: str, what: str, *, threads: int = 0) -> O
     options.inter_op_num_threads = 1
     options.log_severity_level = 3
     try:
-        session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(data, options, providers=providers)
     except Exception as err:  # onnxruntime raises several unrelated types for a bad file
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise InputError(path, f"not a loadable ONNX model ({first[:200]})") from None
+        raise InputError(path, f"not a loadable ONNX model ({_load_failure(err, ort.__version__)})"
+                         ) from None
     meta = dict(session.get_modelmeta().custom_metadata_map)
     found = meta.get("spdpose.kind")
-    if found != kind:
+    if found not in ((kind,) if isinstance(kind, str) else kind):
         it = f"an spdpose {found!r} model" if found else "an ONNX model without spdpose metadata"
         raise InputError(path, f"not {what}: it is {it}")
     return OpenedModel(path, session, meta, hashlib.sha256(data).hexdigest())

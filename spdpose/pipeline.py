@@ -97,14 +97,15 @@ class Predictor:
         model: a DeformNet ONNX path or loaded session; None for NOCS-map mode only.
         threads: onnxruntime intra-op threads (0: all cores).
         max_window: cap of the square crop window, px (reference: 440).
+        device: where the network runs: ``cpu`` or ``cuda`` (the onnxruntime-gpu package).
     """
 
     def __init__(self, model: str | Path | DeformNetSession | None = None, *, threads: int = 0,
-                 max_window: int = 440):
+                 max_window: int = 440, device: str = "cpu"):
         if model is None or isinstance(model, DeformNetSession):
             self.session = model
         else:
-            self.session = DeformNetSession(model, threads=threads)
+            self.session = DeformNetSession(model, threads=threads, device=device)
         self.max_window = int(max_window)
         self._software = _software()
 

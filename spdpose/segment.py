@@ -10,13 +10,14 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from spdpose.categories import CATEGORIES, category_of
-from spdpose.detections import Detection
+from spdpose.detections import Detection, integer_id, unit_score
 from spdpose.errors import InputError
-from spdpose.onnx_session import open_model
+from spdpose.onnx_session import OpenedModel, open_model
 from spdpose.preprocess import mask_bbox
 
 SEGMENTER_KIND = "segmenter"
@@ -50,8 +51,8 @@ class OnnxSegmenter:
         threads: intra-op threads of onnxruntime (0: all cores).
     """
 
-    def __init__(self, path: str | Path, threads: int = 0):
-        opened = open_model(path, SEGMENTER_KIND, "a segmenter", threads=threads)
+    def __init__(self, path: str | Path, threads: int = 0, *, opened: OpenedModel | None = None):
+        opened = opened or open_model(path, SEGMENTER_KIND, "a segmenter", threads=threads)
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
         meta = opened.metadata
         try:
@@ -74,18 +75,21 @@ class OnnxSegmenter:
             raise InputError(self.path, "segmenter must take one image and give boxes, labels, "
                              f"scores and masks (has outputs {sorted(outputs)})")
         self._input = inputs[0].name
+        self.needs_depth = False
 
     def info(self) -> dict:
         """Model identity for result documents."""
         return {"kind": SEGMENTER_KIND, "name": self.name, "path": str(self.path),
                 "sha256": self.sha256, "categories": sorted(set(self.label_map.values()))}
 
-    def detect(self, rgb: np.ndarray, *, score_threshold: float = 0.5,
-               max_objects: int | None = None) -> list[Detection]:
+    def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
+               score_threshold: float = 0.5, max_objects: int | None = None) -> list[Detection]:
         """Detections of one image.
 
         Args:
             rgb: (H, W, 3) uint8 RGB.
+            depth_m: unused (the image-only contract); accepted so that every segmenter is
+                called alike.
             score_threshold: minimum score kept.
             max_objects: keep at most this many, best first.
         """
@@ -104,11 +108,48 @@ class OnnxSegmenter:
         return _finish(dets, score_threshold, max_objects)
 
 
+class Segmenter(Protocol):
+    """What the pipeline needs of a segmenter (both contracts provide it)."""
+
+    needs_depth: bool
+
+    def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
+               score_threshold: float = 0.5, max_objects: int | None = None
+               ) -> list[Detection]:
+        """Detections of one frame, best first."""
+
+    def info(self) -> dict:
+        """Model identity for result documents."""
+
+
+def open_segmenter(path: str | Path, threads: int = 0) -> Segmenter:
+    """Open a segmenter file of either contract: the image-only instance segmenter
+    (:class:`OnnxSegmenter`, e.g. an exported Mask R-CNN) or the light RGB-D one
+    (:class:`spdpose.rgbd_segmenter.RgbdSegmenter`).
+    """
+    from spdpose import rgbd_segmenter
+
+    opened = open_model(path, (SEGMENTER_KIND, rgbd_segmenter.KIND), "a segmenter",
+                        threads=threads)
+    if opened.metadata.get("spdpose.kind") == rgbd_segmenter.KIND:
+        return rgbd_segmenter.RgbdSegmenter(opened)
+    return OnnxSegmenter(opened.path, opened=opened)
+
+
 def rle_decode(size: tuple[int, int], counts: list[int]) -> np.ndarray:
-    """COCO uncompressed RLE (column-major runs, starting with background) to a (H, W) bool mask."""
+    """COCO uncompressed RLE (column-major runs, starting with background) to a (H, W) bool mask.
+
+    Raises:
+        ValueError: the counts are not non-negative integers summing to H * W.
+    """
     h, w = int(size[0]), int(size[1])
-    counts = np.asarray(counts, dtype=np.int64)
-    if (counts < 0).any() or counts.sum() != h * w:
+    try:
+        counts = np.asarray(counts, dtype=np.int64)
+    except OverflowError:
+        raise ValueError("RLE counts are too large") from None
+    if counts.ndim != 1:
+        raise ValueError(f"RLE counts must be a flat list, got shape {counts.shape}")
+    if h < 0 or w < 0 or (counts < 0).any() or (counts > h * w).any() or counts.sum() != h * w:
         raise ValueError(f"RLE counts sum to {int(counts.sum())}, expected {h * w}")
     values = np.zeros(len(counts), bool)
     values[1::2] = True
@@ -136,25 +177,40 @@ def detections_from_pickle(path: str | Path, image_size: tuple[int, int]) -> lis
     doc = load_pickle(path)
     if not isinstance(doc, dict) or not {"rois", "class_ids", "scores", "masks"} <= set(doc):
         raise InputError(path, "detections pickle needs rois, class_ids, scores and masks")
-    rois = np.asarray(doc["rois"]).reshape(-1, 4)
-    class_ids = np.asarray(doc["class_ids"]).reshape(-1)
-    scores = np.asarray(doc["scores"], dtype=np.float64).reshape(-1)
-    masks = np.asarray(doc["masks"])
+    try:
+        rois = np.asarray(doc["rois"], dtype=np.float64).reshape(-1, 4)
+        class_ids = np.asarray(doc["class_ids"], dtype=np.float64).reshape(-1)
+        scores = np.asarray(doc["scores"], dtype=np.float64).reshape(-1)
+        masks = np.asarray(doc["masks"])
+    except (TypeError, ValueError, OverflowError) as err:
+        raise InputError(path, f"malformed detections: rois, class_ids and scores must be "
+                         f"numeric arrays ({err})") from None
     n = len(class_ids)
     if masks.ndim == 2 and n == 1:
         masks = masks[:, :, None]
     if len(rois) != n or len(scores) != n or (n and masks.shape != (*image_size, n)):
         raise InputError(path, f"inconsistent detections: {len(rois)} rois, {n} class ids, "
                          f"{len(scores)} scores, masks {masks.shape} for a {image_size} frame")
+    if not np.isfinite(rois).all():
+        raise InputError(path, "malformed detections: rois hold NaN or infinite values")
+    h, w = image_size
     dets = []
     for k in range(n):
+        if not class_ids[k].is_integer():
+            raise InputError(path, f"detection {k}: class id {class_ids[k]:g} is not an integer")
         try:
             category = category_of(int(class_ids[k]))
         except InputError as err:
-            raise InputError(path, err.problem) from None
-        y1, x1, y2, x2 = (int(v) for v in rois[k])
-        dets.append(Detection(k + 1, category, float(scores[k]), masks[:, :, k].astype(bool),
-                              (y1, x1, y2, x2)))
+            raise InputError(path, f"detection {k}: {err.problem}") from None
+        score = unit_score(scores[k])
+        if score is None:
+            raise InputError(path, f"detection {k}: score {scores[k]:g} is not a number in [0, 1]")
+        try:
+            mask = masks[:, :, k].astype(bool)
+        except (TypeError, ValueError) as err:
+            raise InputError(path, f"detection {k}: mask is not boolean ({err})") from None
+        y1, x1, y2, x2 = rois[k]
+        dets.append(Detection(k + 1, category, score, mask, _box_from_xyxy((x1, y1, x2, y2), h, w)))
     return dets
 
 
@@ -167,6 +223,8 @@ def detections_from_json(path: str | Path, image_size: tuple[int, int]) -> list[
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise InputError(path, f"not valid JSON ({err})") from None
+    except RecursionError:
+        raise InputError(path, "not valid JSON (nested too deeply)") from None
     items = doc.get("detections") if isinstance(doc, dict) else doc
     if not isinstance(items, list):
         raise InputError(path, "expected {\"detections\": [...]} or a list of detections")
@@ -180,13 +238,24 @@ def detections_from_json(path: str | Path, image_size: tuple[int, int]) -> list[
         if category not in CATEGORIES:
             raise InputError(path, f"{where}: unknown category {category!r} "
                              f"(known: {', '.join(CATEGORIES)})")
-        score = item.get("score", 1.0)
-        if isinstance(score, bool) or not isinstance(score, (int, float)) or not 0 <= score <= 1:
+        score = unit_score(item.get("score", 1.0))
+        if score is None:
             raise InputError(path, f"{where}: score must be a number in [0, 1]")
+        instance_id = integer_id(item.get("instance_id", k + 1))
+        if instance_id is None:
+            raise InputError(path, f"{where}: instance_id must be an integer")
         if "mask" in item:
             m = item["mask"]
             try:
-                mask = rle_decode(m["size"], m["counts"])
+                size = [int(v) for v in m["size"]]
+            except (KeyError, TypeError, ValueError, OverflowError):
+                raise InputError(path, f"{where}: bad RLE mask (needs a size [height, width] of "
+                                 "integers)") from None
+            if size != [h, w]:  # before decoding: the size decides how much memory it takes
+                raise InputError(path, f"{where}: mask is {'x'.join(map(str, size[::-1]))}, the "
+                                 f"frame is {w}x{h}")
+            try:
+                mask = rle_decode(size, m["counts"])
             except (KeyError, TypeError, ValueError) as err:
                 raise InputError(path, f"{where}: bad RLE mask ({err})") from None
         elif "mask_png" in item:
@@ -200,12 +269,11 @@ def detections_from_json(path: str | Path, image_size: tuple[int, int]) -> list[
         if "bbox" in item:
             try:
                 bbox = _box_from_xyxy(item["bbox"], h, w)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise InputError(path, f"{where}: bbox must be [x1, y1, x2, y2]") from None
         else:
             bbox = mask_bbox(mask) or (0, 0, 1, 1)
-        dets.append(Detection(int(item.get("instance_id", k + 1)), category, float(score), mask,
-                              bbox))
+        dets.append(Detection(instance_id, category, score, mask, bbox))
     return dets
 
 

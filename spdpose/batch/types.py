@@ -86,6 +86,7 @@ class WorkConfig:
         segmenter: instance segmenter ONNX path; with it, every frame's detections come from it
             (as ``predict --segmenter``), so frames need no mask files.
         score_threshold, max_objects: detection filtering, as in ``predict``.
+        device: where the DeformNet runs (``cpu``, ``cuda``), as ``predict --device``.
     """
 
     model: str | None
@@ -103,6 +104,7 @@ class WorkConfig:
     segmenter: str | None = None
     score_threshold: float = 0.5
     max_objects: int | None = None
+    device: str = "cpu"
 
 
 @dataclass

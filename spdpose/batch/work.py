@@ -20,7 +20,7 @@ from spdpose.jobs import FrameFiles, predict_files
 from spdpose.nocs_files import companion_file
 from spdpose.outputs import OutputOptions, write_files_atomically
 from spdpose.pipeline import Predictor
-from spdpose.segment import OnnxSegmenter
+from spdpose.segment import Segmenter, open_segmenter
 
 _NO_DETECTIONS = ("no detections: without --segmenter, batch reads NNNN_mask.png and "
                   "NNNN_meta.txt beside an NNNN_color.png")
@@ -59,14 +59,16 @@ class FrameWorker:
         self.config = config
         self.threads = config.threads if threads is None else threads
         model = None if config.nocs_maps else config.model
-        self.predictor = Predictor(model, threads=self.threads, max_window=config.max_window)
-        self.segmenter = (OnnxSegmenter(config.segmenter, threads=self.threads)
+        self.predictor = Predictor(model, threads=self.threads, max_window=config.max_window,
+                                   device=config.device)
+        self.segmenter = (open_segmenter(config.segmenter, threads=self.threads)
                           if config.segmenter is not None else None)
         self.options = OutputOptions(ply=config.ply and config.out_dir is not None,
                                      ply_frame=config.ply_frame,
                                      overlay=config.overlay and config.out_dir is not None)
         self._fixed = fixed_intrinsics(config.intrinsics)
         self._beside: dict[str, tuple[Intrinsics, str]] = {}
+        self._default_segmenter: Segmenter | None = None
 
     def _intrinsics(self, rgb: Path) -> tuple[Intrinsics, str]:
         """The frame's intrinsics: the options' or, by predict's rule, the file beside the colour
@@ -79,28 +81,40 @@ class FrameWorker:
             self._beside[key] = resolve_intrinsics(rgb, None, None, None, None, None, None)
         return self._beside[key]
 
-    def _files(self, task: FrameTask) -> FrameFiles:
+    def _files(self, task: FrameTask) -> tuple[FrameFiles, Segmenter | None]:
+        """The frame's files and the segmenter that detects its objects (None: its masks)."""
         rgb, depth = Path(task.rgb), Path(task.depth)
-        if self.segmenter is None and companion_file(rgb, "_mask.png") is None:
-            raise InputError(rgb, _NO_DETECTIONS)
         nocs_map = None
         if self.config.nocs_maps:
             nocs_map = companion_file(rgb, "_coord.png")
             if nocs_map is None:
                 raise InputError(rgb, _NO_NOCS_MAP)
-        return FrameFiles(rgb, depth, nocs_map=nocs_map)
+        files = FrameFiles(rgb, depth, nocs_map=nocs_map)
+        if self.segmenter is not None:
+            return files, self.segmenter
+        if files.has_own_detections():
+            return files, None
+        # No masks: the bundled segmenter, loaded on first need.
+        if self._default_segmenter is None:
+            from spdpose.models import default_segmenter
+
+            path = default_segmenter()
+            if path is None:
+                raise InputError(rgb, _NO_DETECTIONS)
+            self._default_segmenter = open_segmenter(path, threads=self.threads)
+        return files, self._default_segmenter
 
     def process(self, task: FrameTask) -> FrameOutcome:
         """Run one frame; never raises for a bad frame (the outcome records the error)."""
         try:
             if task.problem is not None:
                 raise InputError(task.rgb, task.problem)
-            files = self._files(task)
+            files, segmenter = self._files(task)
             intrinsics, source = self._intrinsics(files.rgb)
             result, rendered = predict_files(
                 self.predictor, files, intrinsics, intrinsics_source=source,
                 depth_scale=self.config.depth_scale, seed=self.config.seed, options=self.options,
-                timings=self.config.timings, segmenter=self.segmenter,
+                timings=self.config.timings, segmenter=segmenter,
                 score_threshold=self.config.score_threshold, max_objects=self.config.max_objects)
             json_name = f"{result.stem}.json"
             if Path(task.output).name != json_name:  # discovery and outputs disagree on the stem

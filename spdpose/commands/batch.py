@@ -96,6 +96,9 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Seed of every frame (as predict's --seed)."),
         threads: int = typer.Option(
             0, "--threads", help="Network threads per worker (0: the cores shared out)."),
+        device: str = typer.Option(
+            "cpu", "--device", help="Where the DeformNet runs: cpu, or cuda (needs the "
+            "onnxruntime-gpu package)."),
         max_window: int = typer.Option(
             440, "--max-window", help="Cap of the square crop window, px (reference: 440)."),
         timings: bool = typer.Option(
@@ -142,18 +145,18 @@ def register(app: typer.Typer) -> None:
             if model is not None:
                 from spdpose.deformnet import DeformNetSession
 
-                DeformNetSession(model, threads=1)  # a bad model is a usage error, up front
+                DeformNetSession(model, threads=1, device=device)  # bad model: usage error
             if segmenter is not None:
-                from spdpose.segment import OnnxSegmenter
+                from spdpose.segment import open_segmenter
 
-                OnnxSegmenter(segmenter, threads=1)
+                open_segmenter(segmenter, threads=1)
             config = WorkConfig(
                 model=str(model) if model is not None else None, nocs_maps=nocs_maps,
                 intrinsics=spec, depth_scale=depth_scale, seed=seed, threads=threads,
                 max_window=max_window, ply=ply, ply_frame=ply_frame, overlay=overlay,
                 timings=timings, out_dir=str(out_dir) if out_dir is not None else None,
                 segmenter=str(segmenter) if segmenter is not None else None,
-                score_threshold=score_threshold, max_objects=max_objects)
+                score_threshold=score_threshold, max_objects=max_objects, device=device)
             tasks, total = _tasks(source, pattern, out_dir, console)
             journal = Journal(out_dir, resume=resume) if out_dir is not None else None
             if journal is not None and (journal.repaired or journal.partial_removed):

@@ -7,6 +7,23 @@ from pathlib import Path
 import typer
 
 from spdpose.commands.common import stderr_console, user_errors
+from spdpose.errors import InputError
+
+_SCOPE_HELP = ("Part of the network made int8: backbone (the ResNet; measured to keep the "
+               "answers), backbone+up1, psp, all.")
+
+
+def _quantize(console, model: Path, out: Path, frames: int, method: str, scope: str) -> None:
+    """Write the int8 version of a float32 DeformNet file and say what it is."""
+    from spdpose.quantize import quantize_deformnet
+
+    rep = quantize_deformnet(model, out, frames=frames, method=method, scope=scope)
+    console.print(
+        f"wrote {rep.path} (int8, {rep.size_bytes / 2**20:.1f} MiB; calibrated on "
+        f"{rep.calibration_instances} instances of {rep.calibration_frames} synthetic frames; "
+        f"max |float32 - int8| there: assignment {rep.max_abs_diff_assign:.3g}, deformation "
+        f"{rep.max_abs_diff_deltas:.3g}). Measure its answers before use: spdpose bench "
+        f"--model {model} --model {rep.path}", markup=False)
 
 
 def register(app: typer.Typer) -> None:
@@ -26,6 +43,12 @@ def register(app: typer.Typer) -> None:
         select_rows: bool = typer.Option(
             True, "--select-rows/--all-rows", help="Compute only the selected category's rows "
             "of the last layers (same outputs, fewer FLOPs) or all of them as the reference."),
+        quantize: str | None = typer.Option(
+            None, "--quantize", help="Also write an int8 model (onnxruntime static "
+            "quantisation calibrated on synthetic frames) beside OUTPUT as NAME_int8.onnx."),
+        calibration_frames: int = typer.Option(
+            16, "--calibration-frames", help="Synthetic frames that calibrate --quantize."),
+        int8_scope: str = typer.Option("backbone", "--int8-scope", help=_SCOPE_HELP),
     ) -> None:
         """Export a DeformNet checkpoint (official or spdpose's) with its priors, then verify
         that onnxruntime matches PyTorch within 1e-4.
@@ -37,6 +60,8 @@ def register(app: typer.Typer) -> None:
             require_torch()
             from spdpose.train.export import VERIFY_TOLERANCE, export_checkpoint
 
+            if quantize is not None and quantize != "int8":
+                raise InputError("--quantize", f"only 'int8' is supported, got {quantize!r}")
             cats = [c.strip() for c in categories.split(",")] if categories else None
             report = export_checkpoint(checkpoint, priors, output, categories=cats, name=name,
                                        select_rows=select_rows)
@@ -45,6 +70,27 @@ def register(app: typer.Typer) -> None:
                 f"max |PyTorch - onnxruntime|: assignment {report.max_abs_diff_assign:.2e}, "
                 f"deformation {report.max_abs_diff_deltas:.2e} (limit {VERIFY_TOLERANCE:g})",
                 markup=False)
+            if quantize is not None:
+                _quantize(console, report.path,
+                          report.path.with_name(f"{report.path.stem}_int8.onnx"),
+                          calibration_frames, "minmax", int8_scope)
+
+    @export.command("quantize")
+    def quantize_cmd(
+        model: Path = typer.Argument(..., help="A float32 DeformNet ONNX file."),
+        output: Path = typer.Option(..., "--output", "-o", help="The int8 ONNX file to write."),
+        frames: int = typer.Option(
+            16, "--calibration-frames", help="Synthetic frames that calibrate the ranges."),
+        method: str = typer.Option(
+            "minmax", "--calibration", help="Range calibration: minmax, percentile, entropy."),
+        int8_scope: str = typer.Option("backbone", "--int8-scope", help=_SCOPE_HELP),
+    ) -> None:
+        """Quantise a DeformNet file to int8 (onnxruntime static quantisation, QDQ) calibrated
+        on synthetic frames; no PyTorch needed. Not a default: check its answers with bench.
+        """
+        console = stderr_console()
+        with user_errors(console):
+            _quantize(console, model, output, frames, method, int8_scope)
 
     @export.command("maskrcnn")
     def maskrcnn(

@@ -61,7 +61,8 @@ def register(app: typer.Typer) -> None:
             None, "--detections", help="Detections file: NOCS/SPD Mask R-CNN result pickle "
             "(rois, class_ids, scores, masks) or spdpose detections JSON."),
         segmenter: Path | None = typer.Option(
-            None, "--segmenter", help="Instance segmenter ONNX (used when no masks are given)."),
+            None, "--segmenter", help="Segmenter ONNX (image-only instance segmenter or RGB-D "
+            "segmenter). Default: the bundled one, when the frame has no masks."),
         score_threshold: float = typer.Option(
             0.5, "--score-threshold", help="Minimum detection score (segmenter, detections)."),
         max_objects: int | None = typer.Option(
@@ -78,6 +79,9 @@ def register(app: typer.Typer) -> None:
             "nocs", "--ply-frame", help="PLY frame: nocs (model frame) or camera (posed, m)."),
         seed: int = typer.Option(0, "--seed", help="Seed of point sampling and RANSAC."),
         threads: int = typer.Option(0, "--threads", help="Network threads (0: all cores)."),
+        device: str = typer.Option(
+            "cpu", "--device", help="Where the DeformNet runs: cpu, or cuda (needs the "
+            "onnxruntime-gpu package)."),
         max_window: int = typer.Option(
             440, "--max-window", help="Cap of the square crop window, px (reference: 440)."),
         timings: bool = typer.Option(
@@ -89,7 +93,7 @@ def register(app: typer.Typer) -> None:
         from spdpose.jobs import FrameFiles, predict_files
         from spdpose.outputs import OutputOptions, write_files_atomically
         from spdpose.pipeline import Predictor
-        from spdpose.segment import OnnxSegmenter
+        from spdpose.segment import open_segmenter
 
         console = stderr_console(quiet)
         with user_errors(console):
@@ -99,6 +103,13 @@ def register(app: typer.Typer) -> None:
             if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")
             files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map, detections)
+            if segmenter is None and not files.has_own_detections():
+                from spdpose.models import default_segmenter
+
+                segmenter = default_segmenter()
+                if segmenter is not None:
+                    console.print(f"detecting with the bundled segmenter {segmenter.name}",
+                                  markup=False)
             if not files.uses_segmenter(segmenter is not None):
                 files = files.with_companions()
                 if masks is None and detections is None:
@@ -107,8 +118,8 @@ def register(app: typer.Typer) -> None:
                                   markup=False)
             intr, source = resolve_intrinsics(rgb, intrinsics, camera, fx, fy, cx, cy)
             t0 = time.perf_counter()
-            predictor = Predictor(model, threads=threads, max_window=max_window)
-            seg = OnnxSegmenter(segmenter, threads=threads) if segmenter is not None else None
+            predictor = Predictor(model, threads=threads, max_window=max_window, device=device)
+            seg = open_segmenter(segmenter, threads=threads) if segmenter is not None else None
             load_ms = 1e3 * (time.perf_counter() - t0)
             options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
                                     overlay=overlay and to_folder)

@@ -1,17 +1,29 @@
-"""Bundled model files (shipped as package data)."""
+"""Bundled model files (shipped as package data): the light DeformNet and the light RGB-D
+segmenter trained by spdpose on synthetic scenes (model card: models/README.md).
+"""
 
 from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
 
-DEFAULT_DEFORMNET = "deformnet_default.onnx"
+DEFAULT_DEFORMNET = "deformnet_lite.onnx"
+DEFAULT_SEGMENTER = "segmenter_lite.onnx"
+
+
+def _bundled(name: str) -> Path | None:
+    path = Path(str(resources.files("spdpose.models").joinpath(name)))
+    return path if path.is_file() else None
 
 
 def default_deformnet() -> Path | None:
     """Path of the bundled default DeformNet, or None when this installation has none."""
-    path = Path(str(resources.files("spdpose.models").joinpath(DEFAULT_DEFORMNET)))
-    return path if path.is_file() else None
+    return _bundled(DEFAULT_DEFORMNET)
+
+
+def default_segmenter() -> Path | None:
+    """Path of the bundled default segmenter, or None when this installation has none."""
+    return _bundled(DEFAULT_SEGMENTER)
 
 
 def bundled_models() -> list[Path]:

@@ -1,0 +1,182 @@
+"""Training samples for DeformNet, cut once from ``spdpose synth`` scenes and kept in memory.
+
+Training on two CPU cores cannot afford decoding PNGs in the loop, so every labelled instance of
+a scene folder is pre-processed once, with the inference rules of :mod:`spdpose.preprocess`
+(square window, valid pixels, colour crop, ``choose`` re-mapped into the crop), into fixed-size
+arrays saved as ``.npy`` files in a cache folder. The training loop then only samples pixels,
+jitters and stacks.
+
+The symmetry Map operator of the paper (section 3.3) is applied here: for categories symmetric
+about y (bottle, bowl, can, and mugs whose handle is hidden) the ground-truth rotation is
+replaced by the one of the same symmetry class with no yaw about y relative to the camera, and
+the NOCS targets are rotated with it, so that the correspondence loss has one answer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from spdpose.camera import Intrinsics, backproject
+from spdpose.categories import CATEGORIES, SYMMETRIC
+from spdpose.errors import InputError
+from spdpose.images import read_depth, read_rgb
+from spdpose.nocs_files import read_instance_mask, read_nocs_map
+from spdpose.preprocess import MIN_POINTS, crop_window, mask_bbox, remap_choose, valid_indices
+
+#: Version of the cache layout; a cache of another version is rebuilt.
+CACHE_VERSION = 1
+#: Fields of the cache, each saved as ``<name>.npy``.
+FIELDS = ("crops", "points", "nocs", "choose", "counts", "models", "cat_ids", "symmetric")
+
+
+@dataclass
+class InstanceSet:
+    """Pre-processed training instances (N of them).
+
+    Attributes:
+        crops: (N, S, S, 3) uint8 RGB colour crops (S = crop size, px).
+        points: (N, K, 3) float32 camera-frame metres of up to K valid pixels (padded by repeat).
+        nocs: (N, K, 3) float32 NOCS coordinates of the same pixels (Map operator applied).
+        choose: (N, K) int32 flat indices of those pixels in the S x S crop.
+        counts: (N,) int32 how many of the K entries are distinct valid pixels.
+        models: (N, P, 3) float32 surface points of each instance's model, NOCS units.
+        cat_ids: (N,) int64 category index (class id - 1).
+        symmetric: (N,) bool, whether the Map operator was applied.
+    """
+
+    crops: np.ndarray
+    points: np.ndarray
+    nocs: np.ndarray
+    choose: np.ndarray
+    counts: np.ndarray
+    models: np.ndarray
+    cat_ids: np.ndarray
+    symmetric: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.cat_ids.shape[0])
+
+
+def symmetry_map(rotation: np.ndarray) -> np.ndarray:
+    """The Map operator's rotation about the NOCS y axis for a y-symmetric object.
+
+    Returns S (3, 3) such that ``rotation @ S`` has its x axis in the plane of the camera's x and
+    z components as the reference canonicalisation (``R[0,0] + R[2,2]``, ``R[0,2] - R[2,0]``);
+    NOCS targets become ``nocs @ S`` (row vectors), leaving ``R @ nocs`` unchanged.
+
+    Args:
+        rotation: (3, 3) NOCS -> camera rotation.
+    """
+    cx = rotation[0, 0] + rotation[2, 2]
+    sy = rotation[0, 2] - rotation[2, 0]
+    norm = float(np.hypot(cx, sy))
+    if norm < 1e-9:  # pragma: no cover - the axis lies exactly along the camera's y axis
+        return np.eye(3)
+    c, s = cx / norm, sy / norm
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def _frame_instances(args) -> list[dict]:
+    """Cut every labelled instance of one frame (runs in a worker process)."""
+    folder, stem, crop_size, max_points, seed = args
+    folder = Path(folder)
+    label = json.loads((folder / f"{stem}_label.json").read_text(encoding="utf-8"))
+    points_file = folder / f"{stem}_points.npy"
+    if not points_file.is_file():
+        raise InputError(points_file, "missing: make the scenes with spdpose synth "
+                         "--model-points 1024")
+    model_points = np.load(points_file, allow_pickle=False)
+    rgb = read_rgb(folder / f"{stem}_color.png")
+    depth = read_depth(folder / f"{stem}_depth.png").metres
+    mask = read_instance_mask(folder / f"{stem}_mask.png")
+    coords = read_nocs_map(folder / f"{stem}_coord.png")
+    h, w = depth.shape
+    cam = label["intrinsics"]
+    intrinsics = Intrinsics(fx=float(cam["fx"]), fy=float(cam["fy"]), cx=float(cam["cx"]),
+                            cy=float(cam["cy"]))
+    rng = np.random.default_rng([seed, int(label["frame"])])
+    out = []
+    for k, inst in enumerate(label["instances"]):
+        inst_mask = mask == int(inst["instance_id"])
+        bbox = mask_bbox(inst_mask)
+        if bbox is None:
+            continue
+        window = crop_window(bbox, h, w)
+        choose = valid_indices(inst_mask, depth, window)
+        if choose.shape[0] < MIN_POINTS:
+            continue
+        if choose.shape[0] > max_points:
+            choose = np.sort(rng.choice(choose, size=max_points, replace=False))
+        count = choose.shape[0]
+        choose = np.pad(choose, (0, max_points - count), mode="wrap")
+        rows = window.rmin + choose // window.size
+        cols = window.cmin + choose % window.size
+        pts = backproject(depth, intrinsics, rows, cols)
+        nocs = coords[rows, cols]
+        cat = str(inst["category"])
+        sym = cat in SYMMETRIC or (cat == "mug" and int(inst["handle_visibility"]) == 0)
+        if sym:
+            nocs = nocs @ symmetry_map(np.asarray(inst["rotation"], np.float64))
+        patch = rgb[window.rmin:window.rmax, window.cmin:window.cmax]
+        out.append({
+            "crops": cv2.resize(patch, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR),
+            "points": pts.astype(np.float32),
+            "nocs": nocs.astype(np.float32),
+            "choose": remap_choose(choose, window.size, crop_size).astype(np.int32),
+            "counts": np.int32(count),
+            "models": model_points[k].astype(np.float32),
+            "cat_ids": np.int64(CATEGORIES.index(cat)),
+            "symmetric": np.bool_(sym),
+        })
+    return out
+
+
+def scene_stems(folder: Path) -> list[str]:
+    """Frame prefixes (``0000``, ...) of a scene folder that have a label."""
+    return sorted(p.name[: -len("_label.json")] for p in folder.glob("*_label.json"))
+
+
+def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_points: int = 2048,
+                    seed: int = 0, workers: int = 1, log=None) -> InstanceSet:
+    """Cut the instances of scene folders into ``cache`` (or load it when it matches).
+
+    Args:
+        folders: ``spdpose synth`` outputs made with ``--model-points``.
+        cache: folder for the ``.npy`` fields and ``cache.json``.
+        crop_size: side of the colour crops, px.
+        max_points: valid pixels kept per instance (a random subset when there are more).
+    """
+    stems = [(f, s) for f in folders for s in scene_stems(f)]
+    if not stems:
+        raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
+    key = {"version": CACHE_VERSION, "crop_size": crop_size, "max_points": max_points,
+           "seed": seed, "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
+    index = cache / "cache.json"
+    if index.is_file() and json.loads(index.read_text(encoding="utf-8")).get("key") == key:
+        return InstanceSet(**{k: np.load(cache / f"{k}.npy", allow_pickle=False, mmap_mode=None)
+                              for k in FIELDS})
+    jobs = [(str(f), s, crop_size, max_points, seed) for f, s in stems]
+    items: list[dict] = []
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for n, frame_items in enumerate(pool.map(_frame_instances, jobs, chunksize=8)):
+            items.extend(frame_items)
+            if log is not None and (n + 1) % 500 == 0:
+                log(f"cut {n + 1}/{len(jobs)} frames, {len(items)} instances")
+    if not items:
+        raise InputError(folders[0], "no instance with enough valid pixels")
+    data = InstanceSet(**{k: np.stack([it[k] for it in items]) for k in FIELDS})
+    cache.mkdir(parents=True, exist_ok=True)
+    for k in FIELDS:
+        tmp = cache / f".{k}.npy.part"
+        with open(tmp, "wb") as fh:
+            np.save(fh, getattr(data, k), allow_pickle=False)
+        os.replace(tmp, cache / f"{k}.npy")
+    index.write_text(json.dumps({"key": key, "instances": len(data)}) + "\n", encoding="utf-8")
+    return data

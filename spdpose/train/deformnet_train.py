@@ -1,0 +1,259 @@
+"""Training DeformNet with the paper's four losses (section 3.3), resumable, on the CPU.
+
+Loss = 5.0 Chamfer(M, M_gt) + 1.0 correspondence + 1e-4 entropy(A) + 0.01 deformation, with
+M = prior + deltas the reconstruction, A = softmax of the assignment logits over the prior's
+points, and ``A @ M`` the predicted NOCS coordinates of the observed points. The correspondence
+term is the reference's smooth L1 (threshold 0.1, summed over x, y, z) against NOCS targets to
+which the symmetry Map operator was applied (:mod:`spdpose.train.deformnet_data`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F  # noqa: N812 - the usual alias
+
+from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from spdpose.train.deformnet_data import InstanceSet
+from spdpose.train.network import DeformNet, DeformNetConfig
+
+#: Loss weights of the paper.
+WEIGHT_CHAMFER = 5.0
+WEIGHT_CORR = 1.0
+WEIGHT_ENTROPY = 1e-4
+WEIGHT_DEFORM = 0.01
+#: Smooth-L1 threshold of the correspondence loss (NOCS units), as the reference.
+CORR_THRESHOLD = 0.1
+
+#: The light network: about 1.5 GFLOP per instance at a 96 px crop and 1024 points.
+LITE_CONFIG = DeformNetConfig(
+    stem=16, widths=(16, 32, 64, 64), blocks=(1, 1, 1, 1), psp_reduction=16, up=(64, 32, 32),
+    psp_out=32, color=32, geometry=(32, 32, 32), inst_global=(64, 256), cat_local=(32, 32, 32),
+    cat_global=(64, 256), head=(256, 128))
+LITE_CROP = 96
+
+
+@dataclass
+class TrainSettings:
+    """Knobs of a DeformNet training run (stored in the checkpoint).
+
+    Attributes:
+        steps: total optimiser steps of the run (the cosine schedule spans them).
+        batch: instances per step.
+        lr: peak Adam learning rate; decays to ``lr * lr_floor`` along a cosine.
+        train_points: observed points sampled per instance and step (inference uses n_pts).
+        seed: seed of initialisation and sampling.
+        shift_m: uniform random translation of an instance's points, metres (reference: 0.01).
+        colour_jitter: brightness / contrast jitter amplitude of the colour crops.
+    """
+
+    steps: int = 4000
+    batch: int = 16
+    lr: float = 1e-3
+    lr_floor: float = 0.05
+    train_points: int = 1024
+    seed: int = 0
+    shift_m: float = 0.01
+    colour_jitter: float = 0.2
+
+
+def smooth_l1_corr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The reference's correspondence loss: per coordinate |d|^2 / (2 t) below t, |d| - t/2
+    above, summed over x, y, z and averaged over points and instances.
+
+    Args:
+        pred, target: (B, N, 3) NOCS coordinates.
+    """
+    diff = (pred - target).abs()
+    per = torch.where(diff > CORR_THRESHOLD, diff - CORR_THRESHOLD / 2.0,
+                      diff.pow(2) / (2.0 * CORR_THRESHOLD))
+    return per.sum(dim=2).mean()
+
+
+def chamfer_fast(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Symmetric Chamfer distance (mean squared nearest distance each way), (B,) values.
+
+    Nearest neighbours are found without gradient tracking and the distances recomputed for
+    the matched pairs, which gives the same value and gradient as differentiating through the
+    full distance matrix at a fraction of the cost.
+
+    Args:
+        a: (B, N, 3); b: (B, M, 3).
+    """
+    with torch.no_grad():
+        d = (a.pow(2).sum(2, keepdim=True) + b.pow(2).sum(2).unsqueeze(1)
+             - 2.0 * torch.bmm(a, b.transpose(1, 2)))
+        ia = d.argmin(dim=2)
+        ib = d.argmin(dim=1)
+    near_b = torch.gather(b, 1, ia.unsqueeze(2).expand(-1, -1, 3))
+    near_a = torch.gather(a, 1, ib.unsqueeze(2).expand(-1, -1, 3))
+    return (a - near_b).pow(2).sum(2).mean(1) + (b - near_a).pow(2).sum(2).mean(1)
+
+
+def spd_losses(assign: torch.Tensor, deltas: torch.Tensor, prior: torch.Tensor,
+               nocs: torch.Tensor, model: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The four losses and their weighted total.
+
+    Args:
+        assign: (B, N, nv) assignment logits.
+        deltas: (B, nv, 3) deformations.
+        prior: (B, nv, 3) priors.
+        nocs: (B, N, 3) NOCS targets of the observed points.
+        model: (B, P, 3) ground-truth model points.
+    """
+    shape = prior + deltas
+    log_a = F.log_softmax(assign, dim=2)
+    soft = log_a.exp()
+    coords = torch.bmm(soft, shape)
+    losses = {
+        "chamfer": chamfer_fast(shape, model).mean(),
+        "corr": smooth_l1_corr(coords, nocs),
+        "entropy": -(soft * log_a).sum(dim=2).mean(),
+        "deform": deltas.norm(dim=2).mean(),
+    }
+    losses["total"] = (WEIGHT_CHAMFER * losses["chamfer"] + WEIGHT_CORR * losses["corr"]
+                       + WEIGHT_ENTROPY * losses["entropy"] + WEIGHT_DEFORM * losses["deform"])
+    return losses
+
+
+def make_batch(data: InstanceSet, idx: np.ndarray, priors: np.ndarray, settings: TrainSettings,
+               rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+    """Sample points, jitter colour and position, normalise: the network inputs and targets.
+
+    Returns:
+        points (B, n, 3), img (B, 3, S, S), choose (B, n), cat_id (B,), prior (B, nv, 3),
+        nocs (B, n, 3), model (B, P, 3).
+    """
+    n = settings.train_points
+    counts = data.counts[idx]
+    # Each instance's first ``count`` entries are distinct; draw n of them (with repeats only
+    # when there are fewer than n), as the reference's sampling does.
+    pick = np.stack([rng.choice(c, size=n, replace=bool(c < n)) for c in counts])
+    rows = idx[:, None]
+    points = data.points[rows, pick].copy()
+    points += rng.uniform(-settings.shift_m, settings.shift_m, (len(idx), 1, 3)).astype(np.float32)
+    points += np.clip(0.001 * rng.standard_normal(points.shape), -0.005, 0.005).astype(np.float32)
+    crops = data.crops[idx].astype(np.float32) / np.float32(255.0)
+    j = settings.colour_jitter
+    gain = rng.uniform(1 - j, 1 + j, (len(idx), 1, 1, 1)).astype(np.float32)
+    contrast = rng.uniform(1 - j, 1 + j, (len(idx), 1, 1, 1)).astype(np.float32)
+    mean = crops.mean(axis=(1, 2, 3), keepdims=True)
+    crops = np.clip((crops - mean) * contrast + mean * gain, 0.0, 1.0)
+    img = ((crops - IMAGENET_MEAN) / IMAGENET_STD).transpose(0, 3, 1, 2)
+    cat = data.cat_ids[idx]
+    return (torch.from_numpy(points), torch.from_numpy(np.ascontiguousarray(img)),
+            torch.from_numpy(data.choose[rows, pick].astype(np.int64)), torch.from_numpy(cat),
+            torch.from_numpy(priors[cat]), torch.from_numpy(data.nocs[rows, pick]),
+            torch.from_numpy(data.models[idx]))
+
+
+def learning_rate(step: int, settings: TrainSettings) -> float:
+    """Cosine decay from ``lr`` to ``lr * lr_floor`` over ``steps``."""
+    t = min(step / max(settings.steps, 1), 1.0)
+    floor = settings.lr_floor
+    return settings.lr * (floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * t)))
+
+
+@dataclass
+class TrainState:
+    """Where a run stands (saved in the checkpoint)."""
+
+    step: int = 0
+    samples: int = 0
+    seconds: float = 0.0
+
+
+def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
+                    settings: TrainSettings, cfg: DeformNetConfig = LITE_CONFIG,
+                    crop_size: int = LITE_CROP, threads: int = 0, save_every_s: float = 300.0,
+                    max_seconds: float | None = None, log=None) -> tuple[DeformNet, TrainState]:
+    """Train (or resume) until ``settings.steps`` or ``max_seconds`` of this call.
+
+    Args:
+        data: instances from :func:`spdpose.train.deformnet_data.build_instances`.
+        priors: (n_cat, nv, 3) float32.
+        checkpoint: resumed from when it exists; written atomically every ``save_every_s``
+            seconds and at the end.
+    """
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(settings.seed)
+    net = DeformNet(cfg, select_rows=True)
+    opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    state = TrainState()
+    if checkpoint.is_file():
+        saved = torch.load(checkpoint, weights_only=True)
+        if saved["config"] != cfg.to_dict() or int(saved["crop_size"]) != crop_size:
+            raise ValueError(f"{checkpoint}: checkpoint of another network configuration")
+        net.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        state = TrainState(**saved["state"])
+        settings = TrainSettings(**{**saved["settings"], "steps": settings.steps})
+    priors = np.ascontiguousarray(priors, np.float32)
+    net.train()
+    t0 = time.perf_counter()
+
+    def save() -> None:
+        tmp = checkpoint.with_name(checkpoint.name + ".part")
+        state.seconds += time.perf_counter() - mark[0]
+        mark[0] = time.perf_counter()
+        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(),
+                    "config": cfg.to_dict(), "crop_size": crop_size, "state": asdict(state),
+                    "settings": asdict(settings)}, tmp)
+        tmp.replace(checkpoint)
+
+    mark = [t0]
+    try:
+        _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s, save, log)
+    except KeyboardInterrupt:
+        save()  # an interrupted run loses nothing: rerun to continue
+        raise
+    save()
+    return net, state
+
+
+def _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s, save, log
+          ) -> None:
+    """The optimisation steps of :func:`train_deformnet` (saving every ``save_every_s``)."""
+    last_save = t0
+    running: dict[str, float] = {}
+    while state.step < settings.steps:
+        if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+            break
+        rng = np.random.default_rng([settings.seed, state.step])
+        idx = rng.choice(len(data), size=settings.batch, replace=len(data) < settings.batch)
+        points, img, choose, cat, prior, nocs, model = make_batch(data, idx, priors, settings, rng)
+        for group in opt.param_groups:
+            group["lr"] = learning_rate(state.step, settings)
+        assign, deltas = net(points, img, choose, cat, prior)
+        losses = spd_losses(assign, deltas, prior, nocs, model)
+        opt.zero_grad()
+        losses["total"].backward()
+        opt.step()
+        state.step += 1
+        state.samples += len(idx)
+        for k, v in losses.items():
+            running[k] = running.get(k, 0.0) + float(v.detach())
+        if log is not None and state.step % 25 == 0:
+            avg = {k: v / 25 for k, v in running.items()}
+            running.clear()
+            log(f"step {state.step}/{settings.steps} samples {state.samples} lr "
+                f"{learning_rate(state.step, settings):.2e} total {avg['total']:.4f} chamfer "
+                f"{avg['chamfer']:.5f} corr {avg['corr']:.4f} entropy {avg['entropy']:.3f} "
+                f"deform {avg['deform']:.4f}")
+        if time.perf_counter() - last_save > save_every_s:
+            save()
+            last_save = time.perf_counter()
+
+
+def training_facts(state: TrainState, settings: TrainSettings, n_instances: int) -> str:
+    """JSON for the exported model's metadata: how long and on how much it was trained."""
+    return json.dumps({"steps": state.step, "samples_seen": state.samples,
+                       "train_seconds": round(state.seconds, 1), "instances": n_instances,
+                       "settings": asdict(settings)})

@@ -1,0 +1,330 @@
+"""The light RGB-D segmenter: a small encoder-decoder, its training data and loop, and export.
+
+The network sees the frame at half resolution (:class:`spdpose.rgbd_segmenter.RgbdInputSpec`)
+and predicts, per pixel, background or one of the six categories and whether the pixel lies on
+an instance's boundary; :mod:`spdpose.rgbd_segmenter` turns that into instances. Trained with
+cross-entropy (categories) plus weighted binary cross-entropy (boundaries) on ``spdpose synth``
+scenes, whose masks give both targets.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F  # noqa: N812 - the usual alias
+
+from spdpose.categories import CATEGORIES
+from spdpose.errors import InputError
+from spdpose.images import read_depth, read_rgb
+from spdpose.nocs_files import read_instance_mask
+from spdpose.outputs import umask_mode
+from spdpose.rgbd_segmenter import (
+    CONTRACT_VERSION,
+    INPUT_NAME,
+    KIND,
+    OUTPUT_NAMES,
+    RgbdInputSpec,
+    encode_input,
+    resize_frame,
+)
+from spdpose.train.deformnet_data import scene_stems
+
+CACHE_VERSION = 1
+
+
+def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, padding=dilation, dilation=dilation,
+                                   bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
+
+
+class RgbdSegNet(nn.Module):
+    """Encoder (strides 2, 4, 8, 16; the last stage dilated) and a decoder with skip
+    connections back to stride 2, then heads upsampled to the input size.
+
+    Input (B, 5, h, w) with h, w multiples of 16; outputs class logits (B, 1 + n_cat, h, w)
+    and boundary logits (B, 1, h, w).
+    """
+
+    def __init__(self, n_cat: int = 6, widths: tuple[int, int, int, int] = (24, 32, 64, 96)):
+        super().__init__()
+        w1, w2, w3, w4 = widths
+        self.enc1 = _conv(5, w1, 2)
+        self.enc2 = _conv(w1, w2, 2)
+        self.enc3 = nn.Sequential(_conv(w2, w3, 2), _conv(w3, w3))
+        self.enc4 = nn.Sequential(_conv(w3, w4, 2), _conv(w4, w4, dilation=2),
+                                  _conv(w4, w4, dilation=4))
+        self.dec3 = _conv(w4 + w3, w3)
+        self.dec2 = _conv(w3 + w2, w2)
+        self.dec1 = nn.Sequential(nn.Conv2d(w2 + w1, 16, 1, bias=False), nn.BatchNorm2d(16),
+                                  nn.ReLU(inplace=True), _conv(16, 16))
+        self.classes = nn.Conv2d(16, n_cat + 1, 1)
+        self.boundary = nn.Conv2d(16, 1, 1)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # noqa: D102
+        e1 = self.enc1(x)
+        e2 = self.enc2(e1)
+        e3 = self.enc3(e2)
+        e4 = self.enc4(e3)
+
+        def up(a: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+            a = F.interpolate(a, size=skip.shape[2:], mode="bilinear", align_corners=False)
+            return torch.cat([a, skip], dim=1)
+
+        d = self.dec1(up(self.dec2(up(self.dec3(up(e4, e3)), e2)), e1))
+        size = x.shape[2:]
+        return (F.interpolate(self.classes(d), size=size, mode="bilinear", align_corners=False),
+                F.interpolate(self.boundary(d), size=size, mode="bilinear", align_corners=False))
+
+
+def _frame_targets(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One frame at the network's resolution: RGB, depth, class and boundary targets."""
+    folder, stem, spec = args
+    folder = Path(folder)
+    label = json.loads((folder / f"{stem}_label.json").read_text(encoding="utf-8"))
+    rgb = read_rgb(folder / f"{stem}_color.png")
+    depth = read_depth(folder / f"{stem}_depth.png").metres
+    ids = read_instance_mask(folder / f"{stem}_mask.png")
+    small_rgb, small_d = resize_frame(rgb, depth, spec)
+    h, w = small_d.shape
+    small_ids = cv2.resize(ids.astype(np.uint16), (w, h), interpolation=cv2.INTER_NEAREST)
+    cls = np.zeros((h, w), np.uint8)
+    labelled = np.zeros((h, w), bool)
+    for inst in label["instances"]:
+        m = small_ids == int(inst["instance_id"])
+        cls[m] = int(inst["class_id"])
+        labelled |= m
+    # Boundary: labelled pixels with a different id (another instance or not labelled) among
+    # their 3x3 neighbours.
+    kernel = np.ones((3, 3), np.uint8)
+    lab = np.where(labelled, small_ids, 0).astype(np.uint16)
+    differs = cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)
+    boundary = (differs & labelled).astype(np.uint8)
+    return small_rgb, small_d.astype(np.float16), cls, boundary
+
+
+@dataclass
+class SegFrames:
+    """Frames at the network's resolution (N, h, w, ...)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    classes: np.ndarray
+    boundary: np.ndarray
+
+
+def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, workers: int = 1,
+                 log=None) -> SegFrames:
+    """Resize every labelled frame of the folders once into ``cache`` (or load it)."""
+    stems = [(f, s) for f in folders for s in scene_stems(f)]
+    if not stems:
+        raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
+    key = {"version": CACHE_VERSION, "spec": asdict(spec),
+           "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
+    index = cache / "cache.json"
+    names = ("rgb", "depth", "classes", "boundary")
+    if index.is_file() and json.loads(index.read_text(encoding="utf-8")).get("key") == key:
+        return SegFrames(*(np.load(cache / f"{n}.npy", allow_pickle=False) for n in names))
+    parts: list[tuple] = []
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for k, item in enumerate(pool.map(_frame_targets, [(str(f), s, spec) for f, s in stems],
+                                          chunksize=8)):
+            parts.append(item)
+            if log is not None and (k + 1) % 500 == 0:
+                log(f"resized {k + 1}/{len(stems)} frames")
+    if len({p[0].shape for p in parts}) != 1:
+        raise InputError(folders[0], "the frames do not all have the same size")
+    frames = SegFrames(*(np.stack([p[i] for p in parts]) for i in range(4)))
+    cache.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        tmp = cache / f".{n}.npy.part"
+        with open(tmp, "wb") as fh:
+            np.save(fh, getattr(frames, n), allow_pickle=False)
+        os.replace(tmp, cache / f"{n}.npy")
+    index.write_text(json.dumps({"key": key, "frames": len(parts)}) + "\n", encoding="utf-8")
+    return frames
+
+
+@dataclass
+class SegSettings:
+    """Knobs of a segmenter training run (stored in the checkpoint)."""
+
+    steps: int = 2000
+    batch: int = 8
+    lr: float = 2e-3
+    seed: int = 0
+    boundary_weight: float = 1.0
+    boundary_pos_weight: float = 4.0
+    colour_jitter: float = 0.2
+    crop: tuple[int, int] = (144, 192)
+
+
+def make_seg_batch(frames: SegFrames, idx: np.ndarray, spec: RgbdInputSpec,
+                   settings: SegSettings, rng: np.random.Generator):
+    """Inputs (B, 5, hp, wp) and targets (B, hp, wp) int64 / float32: random crops of
+    ``settings.crop`` px (the network is fully convolutional; crops cost a fraction of whole
+    frames), colour jitter and horizontal flips. Padding is ignored by the losses (class -1,
+    boundary weight 0). The relative depth channel uses the whole frame's median, as at
+    inference.
+    """
+    xs, cls_t, bnd_t, wts = [], [], [], []
+    j = settings.colour_jitter
+    for i in idx:
+        rgb = frames.rgb[i].astype(np.float32)
+        gain, contrast = rng.uniform(1 - j, 1 + j, 2)
+        mean = rgb.mean()
+        rgb = np.clip((rgb - mean) * contrast + mean * gain, 0, 255).astype(np.uint8)
+        depth = frames.depth[i].astype(np.float32)
+        cls = frames.classes[i].astype(np.int64)
+        bnd = frames.boundary[i].astype(np.float32)
+        if rng.random() < 0.5:
+            rgb, depth, cls, bnd = rgb[:, ::-1], depth[:, ::-1], cls[:, ::-1], bnd[:, ::-1]
+        x = encode_input(np.ascontiguousarray(rgb), np.ascontiguousarray(depth), spec)
+        h, w = cls.shape
+        ct = np.full(x.shape[1:], -1, np.int64)
+        ct[:h, :w] = cls
+        bt = np.zeros(x.shape[1:], np.float32)
+        bt[:h, :w] = bnd
+        wt = np.zeros(x.shape[1:], np.float32)
+        wt[:h, :w] = 1.0
+        ch, cw = min(settings.crop[0], x.shape[1]), min(settings.crop[1], x.shape[2])
+        y0 = int(rng.integers(0, x.shape[1] - ch + 1))
+        x0 = int(rng.integers(0, x.shape[2] - cw + 1))
+        rows, cols = slice(y0, y0 + ch), slice(x0, x0 + cw)
+        x, ct, bt, wt = x[:, rows, cols], ct[rows, cols], bt[rows, cols], wt[rows, cols]
+        xs.append(x)
+        cls_t.append(ct)
+        bnd_t.append(bt)
+        wts.append(wt)
+    return (torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(cls_t)),
+            torch.from_numpy(np.stack(bnd_t)), torch.from_numpy(np.stack(wts)))
+
+
+def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
+                    settings: SegSettings, threads: int = 0, max_seconds: float | None = None,
+                    save_every_s: float = 300.0, log=None) -> tuple[RgbdSegNet, dict]:
+    """Train (or resume) the segmenter; returns the network and the run's state."""
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(settings.seed)
+    net = RgbdSegNet(len(CATEGORIES))
+    opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    state = {"step": 0, "samples": 0, "seconds": 0.0}
+    if checkpoint.is_file():
+        saved = torch.load(checkpoint, weights_only=True)
+        net.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        state = dict(saved["state"])
+    t0 = last = mark = time.perf_counter()
+
+    def save() -> None:
+        nonlocal mark
+        now = time.perf_counter()
+        state["seconds"] += now - mark
+        mark = now
+        tmp = checkpoint.with_name(checkpoint.name + ".part")
+        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "state": state,
+                    "settings": asdict(settings), "spec": asdict(spec)}, tmp)
+        tmp.replace(checkpoint)
+
+    net.train()
+    running = [0.0, 0.0]
+    try:
+        while state["step"] < settings.steps:
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                break
+            rng = np.random.default_rng([settings.seed, state["step"]])
+            idx = rng.choice(len(frames.rgb), size=settings.batch, replace=False)
+            x, cls_t, bnd_t, wt = make_seg_batch(frames, idx, spec, settings, rng)
+            t = min(state["step"] / settings.steps, 1.0)
+            for group in opt.param_groups:
+                group["lr"] = settings.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
+            cls_logits, bnd_logits = net(x)
+            loss_cls = F.cross_entropy(cls_logits, cls_t, ignore_index=-1)
+            per = F.binary_cross_entropy_with_logits(
+                bnd_logits[:, 0], bnd_t, reduction="none",
+                pos_weight=torch.tensor(settings.boundary_pos_weight))
+            loss_bnd = (per * wt).sum() / wt.sum()
+            loss = loss_cls + settings.boundary_weight * loss_bnd
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            state["step"] += 1
+            state["samples"] += len(idx)
+            running[0] += loss_cls.item()
+            running[1] += loss_bnd.item()
+            if log is not None and state["step"] % 25 == 0:
+                log(f"step {state['step']}/{settings.steps} classes {running[0] / 25:.4f} "
+                    f"boundary {running[1] / 25:.4f}")
+                running = [0.0, 0.0]
+            if time.perf_counter() - last > save_every_s:
+                save()
+                last = time.perf_counter()
+    except KeyboardInterrupt:
+        save()  # an interrupted run loses nothing: rerun to continue
+        raise
+    save()
+    return net, state
+
+
+def export_segmenter(net: RgbdSegNet, out: Path, spec: RgbdInputSpec, *, name: str,
+                     training: dict | None = None, min_area: int = 20) -> float:
+    """Export to ONNX with the contract metadata (dynamic h, w), verify against PyTorch on a
+    frame-sized input, and move into place; returns the largest difference.
+    """
+    import onnx
+    import onnxruntime as ort
+
+    net = net.eval()
+    x = torch.from_numpy(np.random.default_rng(0).normal(0, 1, (1, 5, 240, 320)).astype(np.float32))
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",
+                                    dir=out.parent if out.parent.exists() else None)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        with torch.no_grad():
+            torch.onnx.export(net, (x,), str(tmp), input_names=[INPUT_NAME],
+                              output_names=list(OUTPUT_NAMES),
+                              dynamic_axes={INPUT_NAME: {2: "h", 3: "w"},
+                                            OUTPUT_NAMES[0]: {2: "h", 3: "w"},
+                                            OUTPUT_NAMES[1]: {2: "h", 3: "w"}},
+                              opset_version=17, dynamo=False)
+        model = onnx.load(str(tmp))
+        meta = {"spdpose.kind": KIND, "spdpose.contract": str(CONTRACT_VERSION),
+                "spdpose.name": name, "spdpose.categories": json.dumps(list(CATEGORIES)),
+                "spdpose.input_scale": repr(spec.input_scale), "spdpose.stride": str(spec.stride),
+                "spdpose.depth_unit_m": repr(spec.depth_unit_m), "spdpose.min_area": str(min_area),
+                "spdpose.description": "light RGB-D segmenter trained by spdpose on synthetic "
+                "scenes"}
+        if training is not None:
+            meta["spdpose.training"] = json.dumps(training)
+        del model.metadata_props[:]
+        for k, v in meta.items():
+            model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+        onnx.save(model, str(tmp))
+        check = torch.from_numpy(
+            np.random.default_rng(1).normal(0, 1, (1, 5, 192, 256)).astype(np.float32))
+        with torch.no_grad():
+            ref = [t.numpy() for t in net(check)]
+        sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+        got = sess.run(list(OUTPUT_NAMES), {INPUT_NAME: check.numpy()})
+        diff = max(float(np.abs(a - b).max()) for a, b in zip(got, ref, strict=True))
+        if diff > 1e-3:
+            raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
+                             f"{diff:.3g}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.chmod(tmp, umask_mode())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return diff

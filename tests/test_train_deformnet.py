@@ -1,0 +1,136 @@
+"""Training the light DeformNet: the Map operator, the losses against independent computations,
+the cached instances against the inference pre-processing, and one real training step + export.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from spdpose.deformnet import DeformNetSession  # noqa: E402
+from spdpose.train.chamfer import chamfer_torch  # noqa: E402
+from spdpose.train.deformnet_data import build_instances, symmetry_map  # noqa: E402
+from spdpose.train.deformnet_train import (  # noqa: E402
+    TrainSettings,
+    chamfer_fast,
+    smooth_l1_corr,
+    spd_losses,
+)
+
+from .cli_runner import run_cli  # noqa: E402
+
+
+def rotation_about(axis: str, deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+@pytest.fixture(scope="module")
+def tiny_scenes(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scenes")
+    res = run_cli("synth", out, "--frames", "2", "--seed", "3", "--model-points", "1024",
+                  "--width", "320", "--height", "240", "-q")
+    assert res.exit_code == 0, res.stderr
+    return out
+
+
+def test_symmetry_map_removes_the_yaw_and_keeps_the_points():
+    rng = np.random.default_rng(0)
+    tilt = rotation_about("x", 25.0)
+    for yaw in (0.0, 40.0, 135.0, -100.0):
+        r = tilt @ rotation_about("y", yaw)
+        s = symmetry_map(r)
+        # S is a rotation about y ...
+        assert np.allclose(s @ s.T, np.eye(3)) and np.isclose(np.linalg.det(s), 1.0)
+        assert np.allclose(s[1], [0, 1, 0]) and np.allclose(s[:, 1], [0, 1, 0])
+        # ... that takes every yaw of the same tilt to one rotation: R S = tilt.
+        assert np.allclose(r @ s, tilt, atol=1e-9)
+        # and leaves the camera-frame points unchanged: R n = (R S)(n S) in row form.
+        n = rng.uniform(-0.5, 0.5, (10, 3))
+        assert np.allclose(n @ r.T, (n @ s) @ (r @ s).T)
+
+
+def test_smooth_l1_matches_hand_values():
+    pred = torch.tensor([[[0.0, 0.05, 0.3]]])
+    target = torch.zeros(1, 1, 3)
+    # 0, 0.05^2 / 0.2 = 0.0125, 0.3 - 0.05 = 0.25, summed over x, y, z.
+    assert float(smooth_l1_corr(pred, target)) == pytest.approx(0.2625)
+
+
+def test_fast_chamfer_equals_the_full_matrix_version_with_gradients():
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(3, 50, 3, generator=g, requires_grad=True)
+    b = torch.rand(3, 70, 3, generator=g)
+    a2 = a.detach().clone().requires_grad_(True)
+    fast = chamfer_fast(a, b)
+    full = chamfer_torch(a2, b)
+    assert torch.allclose(fast, full, atol=1e-6)
+    fast.sum().backward()
+    full.sum().backward()
+    assert torch.allclose(a.grad, a2.grad, atol=1e-5)
+
+
+def test_losses_are_zero_parts_for_a_perfect_answer():
+    prior = torch.rand(1, 16, 3) - 0.5
+    assign = torch.full((1, 16, 16), -1e4)
+    assign[0, torch.arange(16), torch.arange(16)] = 0.0  # one-hot: point i -> prior point i
+    losses = spd_losses(assign, torch.zeros(1, 16, 3), prior, prior.clone(), prior.clone())
+    assert float(losses["chamfer"]) == pytest.approx(0.0, abs=1e-10)
+    assert float(losses["corr"]) == pytest.approx(0.0, abs=1e-10)
+    assert float(losses["entropy"]) == pytest.approx(0.0, abs=1e-6)
+    assert float(losses["deform"]) == 0.0
+
+
+def test_cached_instances_match_the_labels(tiny_scenes, tmp_path):
+    data = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96, max_points=512)
+    labels = [json.loads(p.read_text()) for p in sorted(tiny_scenes.glob("*_label.json"))]
+    insts = [i for lab in labels for i in lab["instances"]]
+    assert 0 < len(data) <= len(insts)
+    assert data.crops.shape[1:] == (96, 96, 3) and data.points.shape[1:] == (512, 3)
+    # Each instance's points are its NOCS targets posed by its label (up to the depth noise
+    # of the sensor model and the 8-bit NOCS map): p = s R n + t, with the Map operator's
+    # R S for symmetric ones.
+    k = 0
+    for inst in insts:
+        if k >= len(data):
+            break
+        r = np.asarray(inst["rotation"])
+        cat = ["bottle", "bowl", "camera", "can", "laptop", "mug"].index(inst["category"])
+        if data.cat_ids[k] != cat:
+            continue  # this instance had too few valid pixels and was skipped
+        if data.symmetric[k]:
+            r = r @ symmetry_map(r)
+        n = data.counts[k]
+        posed = inst["scale"] * data.nocs[k, :n] @ r.T + np.asarray(inst["translation"])
+        err = np.linalg.norm(posed - data.points[k, :n], axis=1)
+        assert np.median(err) < 0.01
+        k += 1
+    # Loading again hits the cache.
+    again = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96, max_points=512)
+    assert np.array_equal(again.points, data.points)
+
+
+def test_train_deformnet_command_runs_resumes_and_exports(tiny_scenes, tmp_path):
+    out = tmp_path / "lite.onnx"
+    args = ("train", "deformnet", tiny_scenes, "--priors", "models/priors/priors_synth.npy",
+            "-o", out, "--batch", "2", "--train-points", "128", "--cache", tmp_path / "c")
+    res = run_cli(*args, "--steps", "1")
+    assert res.exit_code == 0, res.stderr
+    ckpt = torch.load(tmp_path / "lite.pt", weights_only=True)
+    assert ckpt["state"]["step"] == 1 and ckpt["state"]["samples"] == 2
+    res = run_cli(*args, "--steps", "2")  # resumes: one more step
+    assert res.exit_code == 0, res.stderr
+    assert torch.load(tmp_path / "lite.pt", weights_only=True)["state"]["step"] == 2
+    session = DeformNetSession(out)
+    assert session.crop_size == 96 and session.n_pts == 1024
+    assert np.allclose(session.priors, np.load("models/priors/priors_synth.npy"))
+    training = json.loads(session._session.get_modelmeta().custom_metadata_map["spdpose.training"])
+    assert training["steps"] == 2 and training["samples_seen"] == 4
+
+
+def test_train_settings_defaults_are_the_papers_sampling():
+    assert TrainSettings().train_points == 1024 and TrainSettings().shift_m == 0.01
