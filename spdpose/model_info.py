@@ -124,9 +124,17 @@ def inspect_model(path: str | Path) -> ModelInfo:
         categories = sorted(set(json.loads(meta.get("spdpose.label_map", "{}")).values()))
         sizes = {k: int(meta[f"spdpose.{k}"]) for k in ("min_size", "max_size")
                  if f"spdpose.{k}" in meta}
+    elif kind == "segmenter-rgbd":
+        categories = json.loads(meta.get("spdpose.categories", "[]"))
+        sizes = {"stride": int(meta.get("spdpose.stride", "16"))}
     else:
         categories, sizes = [], {}
     shown = {k: (v if len(v) < 200 else f"<{len(v)} characters>") for k, v in meta.items()}
-    gflop = count_flops(model) if kind != "segmenter" else None
+    if kind == "segmenter-rgbd":
+        # per frame: a 640x480 frame at the model's input scale
+        scale = float(meta.get("spdpose.input_scale", "0.5"))
+        gflop = count_flops(model, {"h": round(480 * scale), "w": round(640 * scale)})
+    else:
+        gflop = count_flops(model) if kind != "segmenter" else None
     return ModelInfo(path, kind, meta.get("spdpose.name", path.stem), categories, int(opset),
                      n_params, gflop, sizes, shown)

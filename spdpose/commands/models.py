@@ -45,14 +45,15 @@ def register(app: typer.Typer) -> None:
                     ("kind", i.kind), ("name", i.name), ("categories", ", ".join(i.categories)),
                     *((k, str(v)) for k, v in i.sizes.items()), ("opset", str(i.opset)),
                     ("parameters", f"{i.n_params:,}"),
-                    ("GFLOP per instance", "-" if i.gflop is None else f"{i.gflop:.2f}"),
+                    ("GFLOP per 640x480 frame" if i.kind == "segmenter-rgbd"
+                     else "GFLOP per instance", "-" if i.gflop is None else f"{i.gflop:.2f}"),
                 ):
                     table.add_row(key, value)
                 Console().print(table)  # the answer itself: stdout
                 return
             table = Table(title="bundled models")
             for col in ("file", "kind", "name", "categories", "sizes", "opset", "params (M)",
-                        "GFLOP/instance"):
+                        "GFLOP (instance / frame)"):
                 table.add_column(col)
             for i in infos:
                 sizes = ", ".join(f"{k}={v}" for k, v in i.sizes.items())

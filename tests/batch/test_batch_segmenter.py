@@ -38,4 +38,5 @@ def test_batch_without_segmenter_explains(box_scene, tmp_path):
     res = run_cli("batch", folder, "-o", tmp_path / "out", "--nocs-maps", "--quiet")
     assert res.exit_code == 1
     err = (tmp_path / "out" / "errors.jsonl").read_text()
-    assert "without --segmenter" in err
+    # No masks: the bundled segmenter would detect, but --nocs-maps needs a coordinate map.
+    assert "no NOCS map" in err and "NNNN_coord.png" in err

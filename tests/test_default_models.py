@@ -1,0 +1,82 @@
+"""The bundled default models: present, as their metadata says, and usable with no flags."""
+
+import json
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+
+from spdpose.categories import CATEGORIES
+from spdpose.deformnet import DeformNetSession
+from spdpose.model_info import inspect_model
+from spdpose.models import bundled_models, default_deformnet, default_segmenter
+from spdpose.rgbd_segmenter import RgbdSegmenter
+from spdpose.segment import open_segmenter
+
+from .cli_runner import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+FRAME = ROOT / "examples" / "frame"
+
+
+def test_bundled_deformnet_matches_its_card():
+    path = default_deformnet()
+    assert path is not None and path.name == "deformnet_lite.onnx"
+    session = DeformNetSession(path)
+    assert session.categories == list(CATEGORIES)
+    assert (session.crop_size, session.n_pts, session.nv_prior) == (96, 1024, 1024)
+    # the priors inside are the committed learned priors
+    assert np.array_equal(session.priors, np.load(ROOT / "models/priors/priors_synth.npy"))
+    meta = session._session.get_modelmeta().custom_metadata_map
+    training = json.loads(meta["spdpose.training"])
+    assert training["steps"] > 0 and training["samples_seen"] == training["steps"] * 16
+    info = inspect_model(path)
+    assert info.gflop is not None and info.gflop <= 2.0  # the issue's budget per instance
+
+
+def test_bundled_segmenter_is_the_rgbd_one():
+    path = default_segmenter()
+    assert path is not None and path.name == "segmenter_lite.onnx"
+    seg = open_segmenter(path)
+    assert isinstance(seg, RgbdSegmenter) and seg.categories == list(CATEGORIES)
+    assert seg.spec.input_scale == 0.5 and seg.spec.stride == 16
+    assert {p.name for p in bundled_models()} == {"deformnet_lite.onnx", "segmenter_lite.onnx"}
+
+
+def test_predict_with_no_model_flags_uses_both(tmp_path):
+    out = tmp_path / "out"
+    res = run_cli("predict", FRAME / "0000_color.png", FRAME / "0000_depth.png", "-o", out,
+                  "--no-timings")
+    assert res.exit_code == 0, res.stderr
+    assert "bundled segmenter" in res.stderr
+    doc = json.loads((out / "0000.json").read_text())
+    schema = json.loads((ROOT / "spdpose/schema/frame.schema.json").read_text())
+    jsonschema.validate(doc, schema)
+    assert doc["model"]["name"] == "deformnet_lite"
+    assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+    for obj in doc["objects"]:
+        r = np.asarray(obj["rotation"])
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0
+        assert obj["category"] in CATEGORIES and all(s > 0 for s in obj["size"])
+
+
+def test_models_command_lists_the_bundled_files():
+    res = run_cli("models", "--json")
+    assert res.exit_code == 0
+    kinds = {d["path"].rsplit("/", 1)[-1]: d["kind"] for d in json.loads(res.stdout)}
+    assert kinds == {"deformnet_lite.onnx": "deformnet", "segmenter_lite.onnx": "segmenter-rgbd"}
+
+
+def test_batch_detects_frames_without_masks_with_the_bundled_segmenter(tmp_path):
+    import shutil
+
+    folder = tmp_path / "frames"
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    shutil.copy(FRAME / "0000_color.png", folder / "rgb" / "0000.png")
+    shutil.copy(FRAME / "0000_depth.png", folder / "depth" / "0000.png")
+    shutil.copy(FRAME / "intrinsics.json", folder / "intrinsics.json")
+    res = run_cli("batch", folder, "-o", tmp_path / "out", "--no-ply", "--quiet")
+    assert res.exit_code == 0, res.stderr
+    docs = [json.loads(x) for x in (tmp_path / "out" / "results.jsonl").read_text().splitlines()]
+    assert len(docs) == 1 and docs[0]["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
