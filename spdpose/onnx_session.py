@@ -91,6 +91,8 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
     data = path.read_bytes()
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if int(threads) < 0:
+        raise InputError("--threads", f"must be 0 (all cores) or more, got {threads}")
     options.intra_op_num_threads = int(threads)
     options.inter_op_num_threads = 1
     options.log_severity_level = 3

@@ -240,8 +240,10 @@ def _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s
         state.samples += len(idx)
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
+        running["_steps"] = running.get("_steps", 0.0) + 1.0
         if log is not None and state.step % 25 == 0:
-            avg = {k: v / 25 for k, v in running.items()}
+            # averaged over the steps since the last line (fewer than 25 right after a resume)
+            avg = {k: v / running["_steps"] for k, v in running.items()}
             running.clear()
             log(f"step {state.step}/{settings.steps} samples {state.samples} lr "
                 f"{learning_rate(state.step, settings):.2e} total {avg['total']:.4f} chamfer "

@@ -238,7 +238,7 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
         tmp.replace(checkpoint)
 
     net.train()
-    running = [0.0, 0.0]
+    running = [0.0, 0.0, 0]
     try:
         while state["step"] < settings.steps:
             if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
@@ -263,10 +263,11 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
             state["samples"] += len(idx)
             running[0] += loss_cls.item()
             running[1] += loss_bnd.item()
+            running[2] += 1
             if log is not None and state["step"] % 25 == 0:
-                log(f"step {state['step']}/{settings.steps} classes {running[0] / 25:.4f} "
-                    f"boundary {running[1] / 25:.4f}")
-                running = [0.0, 0.0]
+                log(f"step {state['step']}/{settings.steps} classes "
+                    f"{running[0] / running[2]:.4f} boundary {running[1] / running[2]:.4f}")
+                running = [0.0, 0.0, 0]
             if time.perf_counter() - last > save_every_s:
                 save()
                 last = time.perf_counter()

@@ -235,6 +235,23 @@ def _(f, tmp):
     return Bad("--depth-scale", "must be a positive number, got 0.0", extra=["--depth-scale", "0"])
 
 
+@case("seed negative", "--seed -1 (was a ValueError traceback)")
+def _(f, tmp):
+    return Bad("--seed", "must be a non-negative integer, got -1", extra=["--seed", "-1"])
+
+
+@case("window too small", "--max-window 0 (was: every object too_few_points)")
+def _(f, tmp):
+    return Bad("--max-window", "must be at least 6 px, got 0", extra=["--max-window", "0"])
+
+
+@case("threads negative", "--threads -2 with a model")
+def _(f, tmp):
+    path = build_tiny_deformnet(tmp / "tiny.onnx")
+    return Bad("--threads", "must be 0 (all cores) or more, got -2",
+               args=[f["rgb"], f["depth"], "--model", path, "--threads", "-2"])
+
+
 # ---- masks, meta, labels ------------------------------------------------------------------------
 
 
