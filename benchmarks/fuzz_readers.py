@@ -17,11 +17,12 @@ else hypothesis (seed files mutated by generated edit lists). Either starts from
 small valid files written by this script. Crashing inputs are saved under ``--crashes`` with the
 traceback; each one found so far is a regression test in ``tests/robustness/``.
 
-    nice -n 19 .venv/bin/python benchmarks/fuzz_readers.py --seconds 660
-    nice -n 19 .venv/bin/python benchmarks/fuzz_readers.py --seconds 60 --engine hypothesis --targets meta
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/fuzz_readers.py --seconds 750 --crashes /tmp/fuzz-crashes
+    .venv/bin/python benchmarks/fuzz_readers.py --seconds 60 --engine hypothesis --targets meta
 
-``--seconds`` is the total, shared out among the targets; the report is one line per target and
-the exit code is 1 when anything crashed or hung.
+``--seconds`` is the total, shared out among the targets (atheris: each target's worker also
+takes about 20 s to start); the report is one line per target and the exit code is 1 when
+anything crashed or hung. The run of record is in docs/robustness.md.
 """
 
 from __future__ import annotations

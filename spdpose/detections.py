@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,8 @@ def integer_id(value: object) -> int | None:
         return None
     if isinstance(value, float):
         return int(value) if value.is_integer() else None  # NaN and inf are not integers
+    if isinstance(value, str) and not re.fullmatch(r"\s*[+-]?[0-9]+\s*", value):
+        return None  # int() would also take "1_0" (10) and non-ASCII digits
     try:
         return int(value)  # int, numpy integer, or a string of digits
     except (TypeError, ValueError):

@@ -138,9 +138,11 @@ def load_npy(path: str | Path) -> np.ndarray:
         raise InputError(path, "not a .npy array (no NUMPY header)")
     try:
         return np.load(path, allow_pickle=False, mmap_mode="r")
-    except Exception as err:  # noqa: BLE001 - numpy raises ValueError, OSError, EOFError and
-        # tokenize.TokenError (a malformed header) for a foreign file: all are bad input
+    except (ValueError, OSError, EOFError) as err:
         raise InputError(path, f"not a readable .npy array ({err})") from None
+    except Exception:  # noqa: BLE001 - tokenize.TokenError, SyntaxError, ... from numpy's
+        # parsing of a malformed header: bad input too, with a reason that reads as a tuple
+        raise InputError(path, "not a readable .npy array (malformed header)") from None
 
 
 def read_rgb(path: str | Path, warnings: list[str] | None = None) -> np.ndarray:

@@ -168,16 +168,17 @@ def test_usage_errors_exit_2(case, frames, tiny_model, tmp_path):
     assert res.stderr.startswith("error: ") and res.stderr.count("\n") == 1
 
 
-def test_frames_without_masks_fail_with_a_clear_error(tmp_path, source_frames, tiny_model):
+def test_frames_without_masks_go_to_the_bundled_segmenter(tmp_path, source_frames, tiny_model):
     top = tmp_path / "redwood"
     (top / "color").mkdir(parents=True)
     (top / "depth").mkdir()
     shutil.copy(source_frames / "0000_color.png", top / "color/000000.png")
     shutil.copy(source_frames / "0000_depth.png", top / "depth/000000.png")
     res = run_cli("batch", top, "-o", tmp_path / "o", "-m", tiny_model, "--camera", "real275")
-    assert res.exit_code == 1
-    (err,) = lines(tmp_path / "o/errors.jsonl")
-    assert "without --segmenter" in err["message"]
+    assert res.exit_code == 0, res.stderr
+    (doc,) = lines(tmp_path / "o/results.jsonl")
+    assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+    assert not (tmp_path / "o/errors.jsonl").exists() or not lines(tmp_path / "o/errors.jsonl")
 
 
 def test_sigkill_then_resume_gives_every_frame_exactly_once(frames, tiny_model, tmp_path):

@@ -167,7 +167,8 @@ def _(f, tmp):
 def _(f, tmp):
     path = tmp / "depth.npy"
     path.write_bytes(b"\x93NUMPY\x01\x00\x10\x00{'descr': '<f4',\n")
-    return Bad(path, "not a readable .npy array", args=[f["rgb"], path, "--nocs-map", f["coord"]])
+    return Bad(path, "not a readable .npy array (malformed header)",
+               args=[f["rgb"], path, "--nocs-map", f["coord"]])
 
 
 # ---- colour and depth content -------------------------------------------------------------------

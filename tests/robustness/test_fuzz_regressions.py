@@ -62,8 +62,10 @@ def test_npy_with_a_broken_header(tmp_path, header):
     for name, reader in (("d.npy", read_depth), ("K.npy", load_intrinsics)):
         path = tmp_path / name
         path.write_bytes(data)
-        with pytest.raises(InputError, match="not a readable .npy array"):
+        with pytest.raises(InputError, match="not a readable .npy array") as err:
             reader(path)
+        # the reason is words, not the repr of a tokenizer's (message, position) tuple
+        assert "((" not in err.value.problem and "', (" not in err.value.problem
 
 
 def test_npy_intrinsics_too_large_is_refused_unread(tmp_path):
@@ -92,6 +94,8 @@ def test_intrinsics_overflow_and_nesting(tmp_path, text, problem):
     ('[{"instance_id": Infinity, "category": "mug"}]', "instance id inf is not an integer"),
     ('[{"instance_id": 1.5, "category": "mug"}]', "instance id 1.5 is not an integer"),
     ('[{"instance_id": true, "category": "mug"}]', "instance id True is not an integer"),
+    ('{"1_0": "mug"}', "instance id '1_0' is not an integer"),  # int() reads it as 10
+    ('{"\u0661": "mug"}', "instance id '\u0661' is not an integer"),  # ARABIC-INDIC ONE
     ('[{"instance_id": 1, "category": "mug"}, {"instance_id": 1, "category": "can"}]',
      "instance id 1 appears twice"),
     ('{"1": {"category": "mug", "score": 1%s}}' % ("0" * 400), "score must be a number in"),
