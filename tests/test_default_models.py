@@ -80,3 +80,54 @@ def test_batch_detects_frames_without_masks_with_the_bundled_segmenter(tmp_path)
     assert res.exit_code == 0, res.stderr
     docs = [json.loads(x) for x in (tmp_path / "out" / "results.jsonl").read_text().splitlines()]
     assert len(docs) == 1 and docs[0]["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+
+
+def _torch_or_skip():
+    import pytest
+
+    return pytest.importorskip("torch", reason="the train extra (PyTorch) is not installed")
+
+
+def test_bundled_deformnet_is_the_committed_checkpoint():
+    """The bundled ONNX file computes what the committed training checkpoint computes in
+    PyTorch (an independent forward pass), so training can go on from that checkpoint."""
+    torch = _torch_or_skip()
+    from spdpose.deformnet import softmax
+    from spdpose.train.export import random_inputs
+    from spdpose.train.network import DeformNet, DeformNetConfig
+
+    saved = torch.load(ROOT / "models/checkpoints/deformnet_lite.pt", weights_only=True)
+    session = DeformNetSession(default_deformnet())
+    meta = session._session.get_modelmeta().custom_metadata_map
+    assert json.loads(meta["spdpose.training"])["steps"] == saved["state"]["step"]
+    net = DeformNet(DeformNetConfig.from_dict(saved["config"]), select_rows=True)
+    net.load_state_dict(saved["model"])
+    net.eval()
+    points, img, choose, cat_id, _ = random_inputs(3, 1024, 96, 1024, len(CATEGORIES), seed=5)
+    prior = session.priors[cat_id]
+    with torch.no_grad():
+        assign, deltas = net(*(torch.from_numpy(a) for a in (points, img, choose, cat_id, prior)))
+    out = session.run(points, img, choose, cat_id)
+    shape = prior + deltas.numpy()
+    nocs = softmax(assign.numpy(), axis=2) @ shape
+    assert np.abs(out.shape - shape).max() < 1e-4
+    assert np.abs(out.nocs - nocs).max() < 1e-4
+
+
+def test_bundled_segmenter_is_the_committed_checkpoint():
+    torch = _torch_or_skip()
+    from spdpose.train.segmenter import RgbdSegNet
+
+    saved = torch.load(ROOT / "models/checkpoints/segmenter_lite.pt", weights_only=True)
+    seg = open_segmenter(default_segmenter())
+    meta = seg._session.get_modelmeta().custom_metadata_map
+    assert json.loads(meta["spdpose.training"])["step"] == saved["state"]["step"]
+    net = RgbdSegNet(len(CATEGORIES))
+    net.load_state_dict(saved["model"])
+    net.eval()
+    x = np.random.default_rng(0).normal(0, 1, (1, 5, 96, 128)).astype(np.float32)
+    with torch.no_grad():
+        cls, bnd = net(torch.from_numpy(x))
+    got = seg._session.run(None, {seg._session.get_inputs()[0].name: x})
+    assert np.abs(got[0] - cls.numpy()).max() < 1e-4
+    assert np.abs(got[1] - bnd.numpy()).max() < 1e-4

@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Accuracy of the bundled default models on a held-out synthetic set: the figures of the model
+# card in models/README.md. Usage:
+#
+#   benchmarks/eval_default_models.sh OUT_DIR [HELDOUT_DIR]
+#
+# MODEL and SEGMENTER (environment) replace the bundled files. HELDOUT_DIR defaults to OUT_DIR/heldout, made with a seed the training never saw (99; the
+# bundled models were trained on seed 11). Writes, under OUT_DIR:
+#   gt_masks/              predictions with the ground-truth masks (PLY in the NOCS frame)
+#   seg_<thr>/             predictions with the bundled segmenter at --score-threshold <thr>
+#   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU
+#   chamfer.json           reconstruction and prior Chamfer distances (the paper's Table 3)
+set -euo pipefail
+out=${1:?OUT_DIR}; data=${2:-$out/heldout}
+cd "$(dirname "$0")/.."
+bin=.venv/bin
+model=${MODEL:-spdpose/models/deformnet_lite.onnx}
+seg=${SEGMENTER:-spdpose/models/segmenter_lite.onnx}
+mkdir -p "$out"
+[ -d "$data" ] || "$bin/spdpose" synth scenes "$data" --frames 200 --seed 99 --model-points 1024 -q
+
+score() {  # score RUN: evaluate OUT/RUN with both IoU routines
+  for iou in fixed legacy; do
+    "$bin/spdpose" evaluate "$out/$1" "$data" --iou "$iou" --json "$out/$1_$iou.json" -q
+  done
+}
+
+echo "start $(date -u +%H:%M:%S) load $(cut -d' ' -f1-3 /proc/loadavg)"
+"$bin/spdpose" batch "$data" -o "$out/gt_masks" -m "$model" --ply -q
+score gt_masks
+"$bin/python" benchmarks/eval_reconstruction.py "$out/gt_masks" "$data" --model "$model" \
+  --json "$out/chamfer.json"
+for thr in 0.5 0.3; do
+  "$bin/spdpose" batch "$data" -o "$out/seg_$thr" -m "$model" --segmenter "$seg" \
+    --score-threshold "$thr" --no-ply -q
+  score "seg_$thr"
+done
+echo "end $(date -u +%H:%M:%S)"
+"$bin/python" - "$out" <<'EOF'
+import json, sys
+from pathlib import Path
+out = Path(sys.argv[1])
+keys = ["3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm"]
+print("| run | IoU | " + " | ".join(keys) + " |")
+print("|---|---|" + "---|" * len(keys))
+for f in sorted(out.glob("*_fixed.json")) + sorted(out.glob("*_legacy.json")):
+    run, iou = f.stem.rsplit("_", 1)
+    doc = json.loads(f.read_text())
+    m = doc["mAP"]
+    print(f"| {run} | {iou} | " + " | ".join(f"{m[k]:.1f}" if m.get(k) is not None else "-" for k in keys)
+          + " |")
+EOF
