@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _session(path: Path, *, level: str = "all", threads: int = 0, spinning: bool = True,
+def _session(path: Path, *, level: str = "all", threads: int = 0, spinning: bool = False,
              mem_pattern: bool = True, arena: bool = True):
     import onnxruntime as ort
 
@@ -49,21 +49,25 @@ def main() -> None:  # noqa: D103
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=0,
+                        help="intra-op threads of every variant but the thread-count one (0: all "
+                        "cores, onnxruntime's default)")
     args = parser.parse_args()
     from spdpose.deformnet import DeformNetSession, softmax
     from spdpose.train.export import random_inputs
 
     info = DeformNetSession(args.model, threads=1)
     cores = os.cpu_count() or 1
+    t = args.threads
     variants = {
-        "default (all, threads=cores, spin, mem pattern, arena)": {},
-        f"threads={max(1, cores // 2)}": {"threads": max(1, cores // 2)},
-        "no spinning": {"spinning": False},
+        f"spdpose's (all, threads={t or 'cores'}, no spinning, mem pattern, arena)": {},
+        f"threads={max(1, (t or cores) // 2)}": {"threads": max(1, (t or cores) // 2)},
+        "spinning (onnxruntime's default)": {"spinning": True},
         "no mem pattern": {"mem_pattern": False},
         "no arena": {"arena": False},
         "extended": {"level": "extended"},
     }
-    sessions = {k: _session(args.model, **v) for k, v in variants.items()}
+    sessions = {k: _session(args.model, **{"threads": t, **v}) for k, v in variants.items()}
     pts, img, choose, cat, prior = random_inputs(args.batch, info.n_pts, info.crop_size,
                                                  info.nv_prior, len(info.categories))
     feed = {"points": pts, "img": img, "choose": choose, "cat_id": cat, "prior": prior}

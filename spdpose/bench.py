@@ -46,6 +46,9 @@ class BenchOptions:
 
     Attributes:
         frames: synthetic frames to make (ignored with ``frames_dir``).
+        objects: labelled objects placed in each synthetic frame (None: 1 to 6 at random); an
+            object that ends up hidden behind others stays unlabelled clutter, so a frame can
+            hold fewer.
         seed: seed of the synthetic scenes and of every prediction.
         threads: onnxruntime intra-op threads (0: all cores).
         segmenter: segmenter ONNX file; None: the frames' ground-truth mask files.
@@ -57,6 +60,7 @@ class BenchOptions:
     """
 
     frames: int = 20
+    objects: int | None = 4
     seed: int = 0
     threads: int = 0
     segmenter: Path | None = None
@@ -100,8 +104,27 @@ def default_model_paths() -> tuple[Path | None, Path | None]:
     return deformnet, segmenter
 
 
-def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
-    """Median GFLOP/s of an n x n float32 matrix product (2 n^3 flops) with numpy's BLAS."""
+def matmul_gflops(n: int = 2048, repeats: int = 5, threads: int = 0) -> float:
+    """Median GFLOP/s of an n x n float32 matrix product (2 n^3 flops) with numpy's BLAS.
+
+    Args:
+        n: side of the square matrices.
+        repeats: timed products (after one untimed).
+        threads: BLAS threads, as the network's intra-op threads (0: all cores). The product
+            runs in a child process whose BLAS is started with that many threads (the thread
+            count of a BLAS cannot be changed once loaded); 0 runs it here.
+    """
+    if threads and threads != (os.cpu_count() or 1):
+        import subprocess
+
+        env = dict(os.environ)
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = str(int(threads))
+        code = ("import sys; from spdpose.bench import matmul_gflops; "
+                f"print(matmul_gflops({int(n)}, {int(repeats)}))")
+        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                              text=True, check=True)
+        return float(done.stdout.split()[-1])
     rng = np.random.default_rng(0)
     a = rng.random((n, n), dtype=np.float32)
     b = rng.random((n, n), dtype=np.float32)
@@ -160,15 +183,18 @@ def spread(values: list[float]) -> dict:
             "n": int(arr.size)}
 
 
-def synth_frames(folder: Path, frames: int, seed: int) -> None:
+def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = None) -> None:
     """Write ``frames`` synthetic NOCS-layout frames (camera25 intrinsics, 640x480, sensor
-    noise) into ``folder``.
+    noise) into ``folder``, with ``objects`` labelled objects each (None: 1 to 6 at random).
     """
     from spdpose.camera import preset
     from spdpose.synth.generate import GeneratorConfig, generate_scenes
+    from spdpose.synth.scene import SceneConfig
 
-    generate_scenes(folder, GeneratorConfig(intrinsics=preset("camera25"), seed=seed),
-                    frames=frames)
+    scene = SceneConfig() if objects is None else SceneConfig(min_objects=int(objects),
+                                                             max_objects=int(objects))
+    generate_scenes(folder, GeneratorConfig(intrinsics=preset("camera25"), seed=seed,
+                                            scene=scene), frames=frames)
 
 
 def frame_files(folder: Path) -> list:
@@ -289,14 +315,15 @@ def _model_summary(run: _ModelRun, gflop: float | None, rate: float, n_frames: i
     return {
         "model": run.path.name,
         "path": str(run.path),
-        "gflop_per_instance": round(gflop, 3) if gflop else None,
+        "gflop_per_instance": float(f"{gflop:.4g}") if gflop else None,
         "load_ms": round(run.load_ms, 1),
         "frames": n_frames,
         "instances": n_inst,
+        "instances_per_frame": round(n_inst / len(run.rows), 3) if run.rows else None,
         "frame_ms": frame,
         "frames_per_second": round(1e3 * len(run.rows) / total, 3) if total else None,
         "network_ms_per_instance": net_med,
-        "compute_bound_ms_per_instance": round(bound, 3) if bound else None,
+        "compute_bound_ms_per_instance": float(f"{bound:.4g}") if bound else None,
         "network_over_bound": round(net_med / bound, 3) if bound and net_med else None,
         "ransac_ms_per_instance": spread(fit_inst)["median"],
         "preprocess_ms_per_instance": spread(pre_inst)["median"],
@@ -351,6 +378,11 @@ def run_bench(models: list[Path], options: BenchOptions,
             raise InputError(m, "model file not found")
     if options.frames < 1:
         raise InputError("--frames", f"must be at least 1, got {options.frames}")
+    if options.objects is not None and not 1 <= options.objects <= 6:
+        raise InputError("--objects", f"must be 1 to 6, got {options.objects}")
+    from spdpose.onnx_session import providers_for
+
+    providers_for(options.device)  # a device this onnxruntime cannot use: say so before any work
     load_before = _load()
     with tempfile.TemporaryDirectory(prefix="spdpose-bench-") as tmp:
         tmp = Path(tmp)
@@ -363,16 +395,18 @@ def run_bench(models: list[Path], options: BenchOptions,
         else:
             folder = tmp / "frames"
             t = time.perf_counter()
-            synth_frames(folder, options.frames, options.seed)
+            synth_frames(folder, options.frames, options.seed, options.objects)
             progress(f"made {options.frames} synthetic frames in "
                      f"{time.perf_counter() - t:.1f} s")
             files = frame_files(folder)
-            source = f"spdpose.synth, seed {options.seed}, camera25 640x480"
+            placed = "1-6" if options.objects is None else str(options.objects)
+            source = (f"spdpose.synth, seed {options.seed}, camera25 640x480, {placed} objects "
+                      "placed per frame")
         intr_file = folder / "intrinsics.json"
         if not intr_file.is_file():
             raise InputError(intr_file, "the frames folder needs an intrinsics.json")
         intrinsics = load_intrinsics(intr_file)
-        rates = [matmul_gflops(options.matmul_size)]
+        rates = [matmul_gflops(options.matmul_size, threads=options.threads)]
         runs, infos = [], []
         for m in models:
             info = inspect_model(m)
@@ -383,7 +417,7 @@ def run_bench(models: list[Path], options: BenchOptions,
             scratch.mkdir()
             runs.append(_run_model(Path(m), files, intrinsics, options, scratch))
             infos.append(info)
-            rates.append(matmul_gflops(options.matmul_size))
+            rates.append(matmul_gflops(options.matmul_size, threads=options.threads))
     rate = statistics.median(rates)
     doc = {
         "schema": BENCH_SCHEMA,
@@ -396,7 +430,8 @@ def run_bench(models: list[Path], options: BenchOptions,
         "threads": options.threads,
         "device": options.device,
         "seed": options.seed,
-        "matmul": {"size": options.matmul_size, "gflops": round(rate, 2),
+        "matmul": {"size": options.matmul_size, "threads": options.threads or os.cpu_count(),
+                   "gflops": round(rate, 2),
                    "runs_gflops": [round(r, 2) for r in rates]},
         "models": [],
     }

@@ -18,7 +18,7 @@ class OpenedModel:
 
     Attributes:
         path: the file.
-        session: the onnxruntime ``InferenceSession`` (CPU).
+        session: the onnxruntime ``InferenceSession`` (CPU; CUDA first with ``device="cuda"``).
         metadata: its ``metadata_props``.
         sha256: hex digest of the file, for result documents.
     """
@@ -95,12 +95,23 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
         raise InputError("--threads", f"must be 0 (all cores) or more, got {threads}")
     options.intra_op_num_threads = int(threads)
     options.inter_op_num_threads = 1
+    # Idle intra-op threads sleep instead of spinning: with the segmenter's and the DeformNet's
+    # sessions in one process on few cores, each session's spinning workers took the cores the
+    # other one (and numpy's fitting) needed; a whole frame ran at 6.3 frames/s with spinning and
+    # 9.4 without, the network alone at the same speed either way (BENCHMARKS.md).
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.log_severity_level = 3
     try:
         session = ort.InferenceSession(data, options, providers=providers)
     except Exception as err:  # onnxruntime raises several unrelated types for a bad file
         raise InputError(path, f"not a loadable ONNX model ({_load_failure(err, ort.__version__)})"
                          ) from None
+    if device == "cuda" and "CUDAExecutionProvider" not in session.get_providers():
+        # onnxruntime-gpu falls back to the CPU when CUDA cannot start (no GPU, no driver, or
+        # CUDA/cuDNN libraries it cannot load); a user who asked for the GPU is told.
+        raise InputError("--device", "onnxruntime could not start its CUDA provider (no GPU, "
+                         "or its CUDA/cuDNN libraries are missing; onnxruntime's log says "
+                         "which); use --device cpu")
     meta = dict(session.get_modelmeta().custom_metadata_map)
     found = meta.get("spdpose.kind")
     if found not in ((kind,) if isinstance(kind, str) else kind):

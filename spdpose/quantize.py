@@ -27,9 +27,11 @@ CALIBRATION_FRAMES = 16
 CALIBRATION_SEED = 1000
 METHODS = ("minmax", "percentile", "entropy")
 #: Which multiply-add nodes each ``--int8-scope`` quantises (prefixes of the exported node
-#: names; None: all of them). Measured on the light model (BENCHMARKS.md): int8 in the ResNet
-#: backbone moves the answers by about 0.3 degrees and 0.4 mm (median), the pyramid/upsampling
-#: convolutions and the point MLPs and heads by several degrees and millimetres.
+#: names; None: all of them). Measured (BENCHMARKS.md, "int8"): on the bundled light network
+#: int8 in the ResNet backbone moves the answers by 0.6 degrees and 0.5 mm (median), ``psp`` by
+#: 4 degrees and ``all`` by 10, and none of them is faster; on the official-size network
+#: (random weights, so speed only) ``backbone`` is 1.2-1.4x, ``psp`` 1.9-2.1x and ``all``
+#: 2.3-2.5x faster than float32.
 SCOPES: dict[str, tuple[str, ...] | None] = {
     "backbone": ("/psp/feats/",),
     "backbone+up1": ("/psp/feats/", "/psp/up_1/"),

@@ -90,3 +90,44 @@ def test_device_cuda_without_onnxruntime_gpu(tiny_model):
     lines = res.stderr.strip().splitlines()
     assert lines[-1].startswith("error: --device: cuda needs onnxruntime's CUDA provider")
     assert "onnxruntime-gpu" in lines[-1]
+
+
+@pytest.mark.filterwarnings("ignore:Specified provider")
+def test_device_cuda_that_falls_back_to_the_cpu_is_an_error(tiny_model, monkeypatch):
+    """onnxruntime-gpu without a usable GPU runs on the CPU; --device cuda must not do that
+    silently. (A CPU build given the CUDA provider behaves the same way: it warns and falls
+    back.)"""
+    import onnxruntime
+
+    from spdpose.errors import InputError
+    from spdpose.onnx_session import open_model
+
+    if "CUDAExecutionProvider" in onnxruntime.get_available_providers():
+        pytest.skip("onnxruntime-gpu is installed here")
+    real = onnxruntime.get_available_providers()
+    monkeypatch.setattr(onnxruntime, "get_available_providers",
+                        lambda: ["CUDAExecutionProvider", *real])
+    with pytest.raises(InputError, match="could not start its CUDA provider"):
+        open_model(tiny_model, "deformnet", "a DeformNet model", device="cuda")
+    assert open_model(tiny_model, "deformnet", "a DeformNet model").session.get_providers() == [
+        "CPUExecutionProvider"]
+
+
+def test_bench_places_the_requested_number_of_objects(tmp_path):
+    bench.synth_frames(tmp_path, 2, 3, objects=4)
+    counts = [len(f.read_text().split("\n")) - 1 for f in sorted(tmp_path.glob("*_meta.txt"))]
+    assert len(counts) == 2 and all(3 <= c <= 4 for c in counts) and 4 in counts
+
+
+def test_matmul_rate_at_a_given_thread_count():
+    assert bench.matmul_gflops(256, 2, threads=1) > 0
+
+
+def test_sessions_do_not_spin_idle_threads(tiny_model):
+    """Two sessions in one process (segmenter + DeformNet) must not spin against each other."""
+    from spdpose.onnx_session import open_model
+
+    opened = open_model(tiny_model, "deformnet", "a DeformNet model", threads=2)
+    options = opened.session.get_session_options()
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert options.intra_op_num_threads == 2

@@ -14,10 +14,12 @@ def _print(console, doc: dict) -> None:
     m = doc["matmul"]
     console.print(f"{doc['frames']} frames ({doc['frame_source']}); {doc['machine']['cpu']}, "
                   f"{doc['machine']['cores']} cores, load {doc['load_average']['before']}; "
-                  f"float32 matmul {m['size']}x{m['size']}: {m['gflops']:.1f} GFLOP/s",
+                  f"float32 matmul {m['size']}x{m['size']} on {m['threads']} threads: "
+                  f"{m['gflops']:.1f} GFLOP/s",
                   markup=False)
     for model in doc["models"]:
-        table = Table(title=f"{model['model']}: {model['instances']} instances", show_lines=False)
+        table = Table(title=f"{model['model']}: {model['instances']} instances "
+                      f"({model['instances_per_frame']} per frame)", show_lines=False)
         for col in ("stage", "median ms", "p10", "p90", "max"):
             table.add_column(col, justify="right" if col != "stage" else "left")
         for stage, s in model["stages_ms"].items():
@@ -62,6 +64,9 @@ def register(app: typer.Typer) -> None:
             None, "--segmenter", help="Segmenter ONNX file, or 'none' for the frames' mask "
             "files. Default: the bundled segmenter when installed, else the mask files."),
         frames: int = typer.Option(20, "--frames", "-n", help="Synthetic frames to time."),
+        objects: int = typer.Option(
+            4, "--objects", help="Objects placed in each synthetic frame (the paper's timing "
+            "is for about 4; 0: 1 to 6 at random)."),
         frames_dir: Path | None = typer.Option(
             None, "--frames-dir", help="Time these NOCS-style frames (with intrinsics.json) "
             "instead of synthetic ones."),
@@ -93,8 +98,9 @@ def register(app: typer.Typer) -> None:
                 seg = Path(segmenter)
                 if not seg.is_file():
                     raise InputError(seg, "segmenter file not found")
-            options = BenchOptions(frames=frames, seed=seed, threads=threads, segmenter=seg,
-                                   frames_dir=frames_dir, device=device)
+            options = BenchOptions(frames=frames, objects=objects or None, seed=seed,
+                                   threads=threads, segmenter=seg, frames_dir=frames_dir,
+                                   device=device)
             doc = run_bench(models, options,
                             progress=lambda msg: console.print(msg, markup=False))
             if json_path is not None:
