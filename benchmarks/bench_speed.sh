@@ -72,7 +72,7 @@ say "whole frames with the default models (segmenter + light DeformNet), 4 objec
 
 say "peak memory of one spdpose predict process (default models, the example frame)"
 /usr/bin/time -f "%M %e" -o "$out/predict_time.txt" "$bin/spdpose" predict \
-  "$root/examples/frame/0000_color.png" "$root/examples/frame/0000_depth.png" \
+  "$root/examples/frame/0007_color.png" "$root/examples/frame/0007_depth.png" \
   --model "$lite" --segmenter "$seg" --threads "$threads" -o "$out/predict_out" -q
 read -r kb secs < "$out/predict_time.txt"
 echo "{\"peak_rss_mb\": $(( kb / 1024 )), \"wall_s\": $secs}" > "$out/predict_memory.json"

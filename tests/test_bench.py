@@ -84,7 +84,7 @@ def test_device_cuda_without_onnxruntime_gpu(tiny_model):
 
     if "CUDAExecutionProvider" in onnxruntime.get_available_providers():
         pytest.skip("onnxruntime-gpu is installed here")
-    res = run_cli("predict", EXAMPLES / "0000_color.png", EXAMPLES / "0000_depth.png",
+    res = run_cli("predict", EXAMPLES / "0007_color.png", EXAMPLES / "0007_depth.png",
                   "--model", tiny_model, "--device", "cuda")
     assert res.exit_code == 2
     lines = res.stderr.strip().splitlines()

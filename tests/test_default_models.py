@@ -45,15 +45,23 @@ def test_bundled_segmenter_is_the_rgbd_one():
 
 def test_predict_with_no_model_flags_uses_both(tmp_path):
     out = tmp_path / "out"
-    res = run_cli("predict", FRAME / "0000_color.png", FRAME / "0000_depth.png", "-o", out,
+    res = run_cli("predict", FRAME / "0007_color.png", FRAME / "0007_depth.png", "-o", out,
                   "--no-timings")
     assert res.exit_code == 0, res.stderr
     assert "bundled segmenter" in res.stderr
-    doc = json.loads((out / "0000.json").read_text())
+    doc = json.loads((out / "0007.json").read_text())
     schema = json.loads((ROOT / "spdpose/schema/frame.schema.json").read_text())
     jsonschema.validate(doc, schema)
     assert doc["model"]["name"] == "deformnet_lite"
     assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+    # the frame's ground truth holds a bottle, a can and three mugs: the detections must be
+    # among those categories and lie on labelled objects (centres within 5 cm)
+    label = json.loads((FRAME / "0007_label.json").read_text())
+    truth = [(i["category"], np.asarray(i["translation"])) for i in label["instances"]]
+    assert len(doc["objects"]) >= 2
+    for obj in doc["objects"]:
+        assert any(c == obj["category"] and np.linalg.norm(t - obj["translation"]) < 0.05
+                   for c, t in truth), obj["category"]
     for obj in doc["objects"]:
         r = np.asarray(obj["rotation"])
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0
@@ -73,8 +81,8 @@ def test_batch_detects_frames_without_masks_with_the_bundled_segmenter(tmp_path)
     folder = tmp_path / "frames"
     (folder / "rgb").mkdir(parents=True)
     (folder / "depth").mkdir()
-    shutil.copy(FRAME / "0000_color.png", folder / "rgb" / "0000.png")
-    shutil.copy(FRAME / "0000_depth.png", folder / "depth" / "0000.png")
+    shutil.copy(FRAME / "0007_color.png", folder / "rgb" / "0000.png")
+    shutil.copy(FRAME / "0007_depth.png", folder / "depth" / "0000.png")
     shutil.copy(FRAME / "intrinsics.json", folder / "intrinsics.json")
     res = run_cli("batch", folder, "-o", tmp_path / "out", "--no-ply", "--quiet")
     assert res.exit_code == 0, res.stderr
