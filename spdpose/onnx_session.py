@@ -33,6 +33,9 @@ class OpenedModel:
 DEVICES = {"cpu": ["CPUExecutionProvider"],
            "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"]}
 
+#: protobuf's limit on one message: the largest self-contained ONNX file.
+MAX_MODEL_BYTES = 2**31 - 1
+
 
 def providers_for(device: str) -> list[str]:
     """The onnxruntime providers of a ``--device`` value (``cpu``, ``cuda``).
@@ -88,6 +91,10 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "model file not found")
+    size = path.stat().st_size
+    if size > MAX_MODEL_BYTES:  # refused before reading: onnxruntime could not load it anyway
+        raise InputError(path, f"model file of {size} bytes is larger than the 2 GiB an ONNX "
+                         "file without external data can hold")
     data = path.read_bytes()
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL

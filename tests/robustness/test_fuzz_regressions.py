@@ -214,3 +214,15 @@ def test_restricted_unpickler_still_reads_numpy_at_every_protocol(tmp_path, prot
     assert back["masks"].shape == (4, 5, 2) and back["empty"].shape == (0, 3)
     assert back["obj"].tolist() == [1, "a"] and back["scalar"] == np.float32(2.5)
     assert back["bytes"] == bytearray(b"ab") and back["set"] == {1, 2}
+
+
+def test_oversized_model_file_is_refused_before_reading(tmp_path):
+    # a sparse file: 2 GiB + 1 byte on disk costs nothing, and reading it whole would
+    from spdpose.errors import InputError
+    from spdpose.onnx_session import MAX_MODEL_BYTES, open_model
+
+    big = tmp_path / "big.onnx"
+    with big.open("wb") as fh:
+        fh.truncate(MAX_MODEL_BYTES + 1)
+    with pytest.raises(InputError, match="larger than the 2 GiB"):
+        open_model(big, "deformnet", "DeformNet")
