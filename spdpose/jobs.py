@@ -15,10 +15,6 @@ from spdpose.pipeline import Predictor, load_frame
 from spdpose.results import FrameResult
 from spdpose.segment import Segmenter, load_detections
 
-#: The smallest ``--max-window``: a square of 6 x 6 px holds the 32 valid pixels an instance
-#: needs (``spdpose.preprocess.MIN_POINTS``).
-MIN_WINDOW = 6
-
 
 @dataclass(frozen=True)
 class FrameFiles:
@@ -95,11 +91,6 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
     Returns:
         The frame's result and its rendered files.
     """
-    if seed < 0:  # numpy's generators refuse negative seeds with a ValueError
-        raise InputError("--seed", f"must be a non-negative integer, got {seed}")
-    if predictor.max_window < MIN_WINDOW:  # a smaller window cannot hold MIN_POINTS pixels
-        raise InputError("--max-window", f"must be at least {MIN_WINDOW} px, got "
-                         f"{predictor.max_window}")
     t0 = time.perf_counter()
     use_segmenter = files.uses_segmenter(segmenter is not None)
     if not use_segmenter:

@@ -91,6 +91,8 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "model file not found")
+    if int(threads) < 0:
+        raise InputError("--threads", f"must be 0 (all cores) or more, got {threads}")
     size = path.stat().st_size
     if size > MAX_MODEL_BYTES:  # refused before reading: onnxruntime could not load it anyway
         raise InputError(path, f"model file of {size} bytes is larger than the 2 GiB an ONNX "
@@ -98,8 +100,6 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
     data = path.read_bytes()
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    if int(threads) < 0:
-        raise InputError("--threads", f"must be 0 (all cores) or more, got {threads}")
     options.intra_op_num_threads = int(threads)
     options.inter_op_num_threads = 1
     # Idle intra-op threads sleep instead of spinning: with the segmenter's and the DeformNet's

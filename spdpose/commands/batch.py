@@ -12,6 +12,7 @@ import typer
 
 from spdpose.commands.common import (
     check_output_and_detection_options,
+    check_sampling_options,
     deformnet_or_default,
     stderr_console,
     user_errors,
@@ -125,6 +126,7 @@ def register(app: typer.Typer) -> None:
         with user_errors(console):
             model = deformnet_or_default(model, nocs_maps, "--nocs-maps")
             check_output_and_detection_options(ply_frame, score_threshold, max_objects)
+            check_sampling_options(seed, max_window)
             if workers < 1:
                 raise InputError("--workers", f"must be at least 1, got {workers}")
             if engine not in ("local", "ray"):

@@ -69,3 +69,18 @@ def check_output_and_detection_options(ply_frame: str, score_threshold: float,
         raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
     if not 0.0 <= score_threshold <= 1.0:
         raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")
+
+
+#: The smallest ``--max-window``: a square of 6 x 6 px holds the 32 valid pixels an instance
+#: needs (``spdpose.preprocess.MIN_POINTS``).
+MIN_WINDOW = 6
+
+
+def check_sampling_options(seed: int, max_window: int) -> None:
+    """Refuse bad ``--seed`` and ``--max-window`` values before any frame is read."""
+    from spdpose.errors import InputError
+
+    if seed < 0:  # numpy's generators refuse negative seeds with a ValueError
+        raise InputError("--seed", f"must be a non-negative integer, got {seed}")
+    if max_window < MIN_WINDOW:  # a smaller window cannot hold MIN_POINTS pixels
+        raise InputError("--max-window", f"must be at least {MIN_WINDOW} px, got {max_window}")

@@ -12,6 +12,7 @@ from rich.table import Table
 from spdpose.camera import resolve_intrinsics
 from spdpose.commands.common import (
     check_output_and_detection_options,
+    check_sampling_options,
     deformnet_or_default,
     stderr_console,
     user_errors,
@@ -99,6 +100,7 @@ def register(app: typer.Typer) -> None:
         with user_errors(console):
             model = deformnet_or_default(model, nocs_map is not None, "--nocs-map FILE")
             check_output_and_detection_options(ply_frame, score_threshold, max_objects)
+            check_sampling_options(seed, max_window)
             to_folder = output not in (None, "-")
             if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")

@@ -223,6 +223,7 @@ def _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s
     """The optimisation steps of :func:`train_deformnet` (saving every ``save_every_s``)."""
     last_save = t0
     running: dict[str, float] = {}
+    logged_step = state.step  # a resumed run's first line covers fewer than 25 steps
     while state.step < settings.steps:
         if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
             break
@@ -240,11 +241,10 @@ def _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s
         state.samples += len(idx)
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
-        running["_steps"] = running.get("_steps", 0.0) + 1.0
         if log is not None and state.step % 25 == 0:
-            # averaged over the steps since the last line (fewer than 25 right after a resume)
-            avg = {k: v / running["_steps"] for k, v in running.items()}
+            avg = {k: v / (state.step - logged_step) for k, v in running.items()}
             running.clear()
+            logged_step = state.step
             log(f"step {state.step}/{settings.steps} samples {state.samples} lr "
                 f"{learning_rate(state.step, settings):.2e} total {avg['total']:.4f} chamfer "
                 f"{avg['chamfer']:.5f} corr {avg['corr']:.4f} entropy {avg['entropy']:.3f} "

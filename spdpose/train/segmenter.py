@@ -238,7 +238,8 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
         tmp.replace(checkpoint)
 
     net.train()
-    running = [0.0, 0.0, 0]
+    running = [0.0, 0.0]
+    logged_step = state["step"]  # a resumed run's first line covers fewer than 25 steps
     try:
         while state["step"] < settings.steps:
             if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
@@ -263,11 +264,12 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
             state["samples"] += len(idx)
             running[0] += loss_cls.item()
             running[1] += loss_bnd.item()
-            running[2] += 1
             if log is not None and state["step"] % 25 == 0:
-                log(f"step {state['step']}/{settings.steps} classes "
-                    f"{running[0] / running[2]:.4f} boundary {running[1] / running[2]:.4f}")
-                running = [0.0, 0.0, 0]
+                n = state["step"] - logged_step
+                log(f"step {state['step']}/{settings.steps} classes {running[0] / n:.4f} "
+                    f"boundary {running[1] / n:.4f}")
+                running = [0.0, 0.0]
+                logged_step = state["step"]
             if time.perf_counter() - last > save_every_s:
                 save()
                 last = time.perf_counter()
