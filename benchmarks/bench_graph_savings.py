@@ -1,4 +1,4 @@
-"""A graph-level saving not yet in the export: the heads' global features as a per-instance bias.
+"""The split-heads graph saving of the default export, against selected rows alone.
 
 The first layer of the assignment and deformation heads is a 1x1 convolution over the
 concatenation of per-point features with two global vectors (instance global and category
@@ -9,8 +9,9 @@ instance. At the official size this removes 4.3 of the 36.2 GFLOP per instance (
 assignment's last (selected-rows) product is also taken in the (points, prior points) order the
 output has, instead of computing the transpose and transposing it (a (B, 1024, 1024) copy).
 
-This script builds that variant as a subclass of ``spdpose.train.network.DeformNet`` (the same
-weights), exports both through ``spdpose.train.export.export_network`` (each verified against
+The saving is ``DeformNet(split_heads=True)`` in ``spdpose/train/network.py`` and is on in
+``spdpose export deformnet`` by default (``--no-split-heads`` turns it off). This script exports
+the same weights with and without it through ``spdpose.train.export.export_network`` (each verified against
 the literal all-rows PyTorch network within 1e-4), and times them in onnxruntime in interleaved
 rounds. Prints JSON: ms per instance of each, the speed-up, and the largest output differences
 of the variant from the default export on random inputs (the function is the same; only the
@@ -35,55 +36,6 @@ from pathlib import Path
 import numpy as np
 
 PRIORS = Path(__file__).resolve().parents[1] / "models" / "priors" / "priors_synth.npy"
-
-
-def split_head_class():
-    """``DeformNet`` whose selected-rows forward uses the split first head layers."""
-    import torch
-    from torch.nn import functional as F  # noqa: N812
-
-    from spdpose.train.network import DeformNet
-
-    def head(seq, local, globals_, widths, cat_id, n_cat, rows, points_first):
-        # widths: channels of local and of each global vector, as Python ints (static slices).
-        first = seq[0]
-        weight = first.weight[:, :, 0]
-        bias = first.bias[None, :, None]
-        k = widths[0]
-        for g, n in zip(globals_, widths[1:], strict=True):
-            bias = bias + torch.matmul(weight[:, k:k + n], g)
-            k += n
-        h = torch.relu(F.conv1d(local, first.weight[:, :widths[0]]) + bias)
-        for layer in seq[2:-1]:
-            h = layer(h)
-        last = seq[-1]
-        w = last.weight.view(n_cat, rows, -1)[cat_id]
-        b = last.bias.view(n_cat, rows)[cat_id]
-        if points_first:  # (B, N, rows) as the output is laid out
-            return torch.bmm(h.transpose(1, 2), w.transpose(1, 2)) + b[:, None, :]
-        return (torch.bmm(w, h) + b.unsqueeze(2)).transpose(1, 2)
-
-    class SplitHeadDeformNet(DeformNet):
-        def forward(self, points, img, choose, cat_id, prior):
-            if not self.select_rows:  # the literal network (the export's verification)
-                return super().forward(points, img, choose, cat_id, prior)
-            geo = self.instance_geometry(points.transpose(1, 2))
-            emb = self.psp(img).flatten(2)
-            emb = torch.gather(emb, 2, choose.unsqueeze(1).expand(-1, emb.shape[1], -1))
-            inst_local = torch.cat([geo, self.instance_color(emb)], dim=1)
-            inst_global = self.instance_global(inst_local)
-            cat_local = self.category_local(prior.transpose(1, 2))
-            cat_global = self.category_global(cat_local)
-            cfg = self.cfg
-            assign = head(self.assignment, inst_local, [inst_global, cat_global],
-                          (cfg.geometry[-1] + cfg.color, cfg.inst_global[-1], cfg.cat_global[-1]),
-                          cat_id, self.n_cat, cfg.nv_prior, True)
-            deltas = head(self.deformation, cat_local, [cat_global, inst_global],
-                          (cfg.cat_local[-1], cfg.cat_global[-1], cfg.inst_global[-1]),
-                          cat_id, self.n_cat, 3, False)
-            return assign, deltas
-
-    return SplitHeadDeformNet
 
 
 def saved_gflop(cfg, n_pts: int) -> float:
@@ -116,7 +68,6 @@ def main() -> None:  # noqa: D103
     from spdpose.train.network import DeformNet, DeformNetConfig
 
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    cls = split_head_class()
     if args.checkpoint:
         saved = torch.load(args.checkpoint, weights_only=True)
         cfg = DeformNetConfig.from_dict(saved["config"])
@@ -131,9 +82,9 @@ def main() -> None:  # noqa: D103
     priors = load_priors(PRIORS, cfg.n_cat, cfg.nv_prior)
     args.out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for variant, klass, tag in (("selected rows (default export)", DeformNet, "selected"),
-                                ("split heads", cls, "split")):
-        net = klass(cfg, select_rows=True)
+    for variant, split, tag in (("selected rows (--no-split-heads)", False, "selected"),
+                                ("split heads (default export)", True, "split")):
+        net = DeformNet(cfg, select_rows=True, split_heads=split)
         net.load_state_dict(state)
         path = args.out / f"{name}_{tag}.onnx"
         export_network(net.eval(), priors, path, categories=list(CATEGORIES), crop_size=crop,

@@ -178,23 +178,34 @@ def test_models_reports_the_official_compute(exported, tmp_path):
     # the default export computes only the selected category's rows of the last two layers:
     # 5 x 1024 assignment rows and 5 x 3 deformation rows of 256 inputs fewer, over 1024 points
     saved = 2 * (5 * 1024 * 256 * 1024 + 5 * 3 * 256 * 1024) / 1e9
+    # and the split heads: the 1024 + 1024 global input channels of both first head layers
+    # (512 outputs) are applied once per instance instead of at each of 1024 points
+    split = 2 * 512 * 2048 * (1024 - 1) * 2 / 1e9
     info = inspect_model(exported["onnx"])
     res = run_cli("export", "deformnet", exported["ckpt"], "--priors", exported["priors_path"],
                   "-o", tmp_path / "all.onnx", "--all-rows")
     assert res.exit_code == 0, res.stderr
     full = inspect_model(tmp_path / "all.onnx")
     assert full.gflop == pytest.approx(38.9, abs=0.05)  # reference-facts.md
-    assert info.gflop == pytest.approx(full.gflop - saved, abs=1e-6)
+    assert info.gflop == pytest.approx(full.gflop - saved - split, abs=1e-6)
     assert full.metadata["spdpose.select_rows"] == "0" and info.metadata["spdpose.select_rows"] == "1"
+    assert full.metadata["spdpose.split_heads"] == "0" and info.metadata["spdpose.split_heads"] == "1"
+    res = run_cli("export", "deformnet", exported["ckpt"], "--priors", exported["priors_path"],
+                  "-o", tmp_path / "rows.onnx", "--no-split-heads")
+    assert res.exit_code == 0, res.stderr
+    rows = inspect_model(tmp_path / "rows.onnx")
+    assert rows.gflop == pytest.approx(full.gflop - saved, abs=1e-6)
+    assert rows.metadata["spdpose.split_heads"] == "0"
     # the exporter shares equal initialisers (the three PReLU slopes start equal)
     n = sum(p.numel() for p in exported["net"].parameters())
     assert n - 2 <= info.n_params <= n
 
 
-def test_selected_rows_equal_the_full_layers():
+@pytest.mark.parametrize("split_heads", [False, True])
+def test_selected_rows_equal_the_full_layers(split_heads):
     torch.manual_seed(1)
     full = DeformNet().eval()
-    sel = DeformNet(select_rows=True).eval()
+    sel = DeformNet(select_rows=True, split_heads=split_heads).eval()
     sel.load_state_dict(full.state_dict())
     g = torch.Generator().manual_seed(2)
     x = (torch.randn(3, 1024, 3, generator=g) * 0.05, torch.randn(3, 3, 192, 192, generator=g),

@@ -44,6 +44,10 @@ def register(app: typer.Typer) -> None:
         select_rows: bool = typer.Option(
             True, "--select-rows/--all-rows", help="Compute only the selected category's rows "
             "of the last layers (same outputs, fewer FLOPs) or all of them as the reference."),
+        split_heads: bool = typer.Option(
+            True, "--split-heads/--no-split-heads", help="With --select-rows, add the global "
+            "features to the heads' first layers as a per-instance bias instead of repeating "
+            "them at every point (same outputs, fewer FLOPs)."),
         quantize: str | None = typer.Option(
             None, "--quantize", help="Also write an int8 model (onnxruntime static "
             "quantisation calibrated on synthetic frames) beside OUTPUT as NAME_int8.onnx."),
@@ -65,7 +69,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--quantize", f"only 'int8' is supported, got {quantize!r}")
             cats = [c.strip() for c in categories.split(",")] if categories else None
             report = export_checkpoint(checkpoint, priors, output, categories=cats, name=name,
-                                       select_rows=select_rows)
+                                       select_rows=select_rows, split_heads=split_heads)
             console.print(
                 f"wrote {report.path} ({report.n_params / 1e6:.2f} M parameters); "
                 f"max |PyTorch - onnxruntime|: assignment {report.max_abs_diff_assign:.2e}, "

@@ -150,6 +150,8 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
         meta = contract_metadata(categories, priors, crop_size=crop_size, n_pts=n_pts, name=name,
                                  description=description)
         meta["spdpose.select_rows"] = "1" if getattr(net, "select_rows", False) else "0"
+        meta["spdpose.split_heads"] = ("1" if getattr(net, "select_rows", False)
+                                       and getattr(net, "split_heads", False) else "0")
         meta.update(extra_metadata or {})
         del model.metadata_props[:]
         for k, v in meta.items():
@@ -182,12 +184,14 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
 
 def export_checkpoint(checkpoint: str | Path, priors_path: str | Path, out: str | Path, *,
                       categories: list[str] | None = None, name: str | None = None,
-                      select_rows: bool = True) -> ExportReport:
+                      select_rows: bool = True, split_heads: bool = True) -> ExportReport:
     """``spdpose export deformnet``: checkpoint + priors -> verified ONNX file.
 
     With ``select_rows`` the graph computes only the selected category's rows of the last
     assignment and deformation layers (the same outputs, about 7 % fewer FLOPs at the official
-    size); the verification compares it with the literal network either way.
+    size); with ``split_heads`` as well, the global features enter the heads' first layers as a
+    per-instance bias (another 11 %). The verification compares the graph with the literal
+    network either way.
     """
     from spdpose.train.network import DeformNet, DeformNetConfig
 
@@ -201,7 +205,7 @@ def export_checkpoint(checkpoint: str | Path, priors_path: str | Path, out: str 
     if len(categories) != cfg.n_cat:
         raise InputError("--categories", f"{len(categories)} categories given, the network has "
                          f"{cfg.n_cat}")
-    net = DeformNet(cfg, select_rows=select_rows)
+    net = DeformNet(cfg, select_rows=select_rows, split_heads=split_heads)
     check_state_dict(state, {k: tuple(v.shape) for k, v in net.state_dict().items()}, checkpoint)
     net.load_state_dict(state, strict=True)
     priors = load_priors(priors_path, cfg.n_cat, cfg.nv_prior)

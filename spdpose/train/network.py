@@ -176,13 +176,19 @@ class DeformNet(nn.Module):
         select_rows: compute only the selected category's rows of the last assignment and
             deformation layers (the same function; about 2.7 GFLOP less per instance at the
             official size). Off: all categories' rows, then the selection, as the reference.
+        split_heads: with ``select_rows``, also split the first layer of both heads into its
+            per-point part and its global part, the latter computed once per instance as a bias
+            (:func:`_split_head`; the same function, 4.3 GFLOP less per instance at the
+            official size, 0.54 for the light network).
     """
 
-    def __init__(self, cfg: DeformNetConfig | None = None, select_rows: bool = False):
+    def __init__(self, cfg: DeformNetConfig | None = None, select_rows: bool = False,
+                 split_heads: bool = True):
         super().__init__()
         cfg = cfg or DeformNetConfig()
         self.cfg = cfg
         self.select_rows = select_rows
+        self.split_heads = split_heads
         self.n_cat = cfg.n_cat
         self.psp = PSPNet(cfg)
         self.instance_color = _mlp(cfg.psp_out, (cfg.color,))
@@ -219,6 +225,16 @@ class DeformNet(nn.Module):
         inst_global = self.instance_global(inst_local)
         cat_local = self.category_local(prior.transpose(1, 2))
         cat_global = self.category_global(cat_local)
+        if self.select_rows and self.split_heads:
+            cfg = self.cfg
+            local_c = cfg.geometry[-1] + cfg.color
+            assign = _split_head(self.assignment, inst_local, (inst_global, cat_global),
+                                 (local_c, cfg.inst_global[-1], cfg.cat_global[-1]),
+                                 cat_id, self.n_cat, nv)
+            deltas = _split_head(self.deformation, cat_local, (cat_global, inst_global),
+                                 (cfg.cat_local[-1], cfg.cat_global[-1], cfg.inst_global[-1]),
+                                 cat_id, self.n_cat, 3)
+            return assign, deltas
         assign_feat = torch.cat([inst_local, inst_global.expand(-1, -1, n_pts),
                                  cat_global.expand(-1, -1, n_pts)], dim=1)
         deform_feat = torch.cat([cat_local, cat_global.expand(-1, -1, nv),
@@ -246,6 +262,43 @@ def _selected_rows(head: nn.Sequential, feat: torch.Tensor, cat_id: torch.Tensor
     weight = last.weight.view(n_cat, rows, -1)[cat_id]
     bias = last.bias.view(n_cat, rows)[cat_id]
     return torch.bmm(weight, hidden) + bias.unsqueeze(2)
+
+
+def _split_head(head: nn.Sequential, local: torch.Tensor, globals_: tuple[torch.Tensor, ...],
+                widths: tuple[int, ...], cat_id: torch.Tensor, n_cat: int, rows: int
+                ) -> torch.Tensor:
+    """The head on ``[local; g1 repeated; g2 repeated]`` without building that concatenation.
+
+    The first 1x1 layer is linear in its input, so ``W [local; g1; g2] + b`` equals
+    ``W_local local + (W_g1 g1 + W_g2 g2 + b)``: the bracket is one vector per instance, added
+    as a bias. The last layer keeps only the selected category's block of rows, as
+    :func:`_selected_rows`.
+
+    Args:
+        head: the reference's head (conv, ReLU, conv, ReLU, conv).
+        local: (B, C, N) per-point features (the first C input channels of the head).
+        globals_: (B, C_k, 1) global vectors, in the order of the reference's concatenation.
+        widths: C, C_1, C_2, ... as Python ints, so that the weight slices are constants of
+            an exported graph.
+
+    Returns:
+        (B, N, rows), the output's layout: the last product is taken in that order rather
+        than transposed afterwards, which would copy a (B, rows, N) array.
+    """
+    first = head[0]
+    weight = first.weight[:, :, 0]
+    bias = first.bias[None, :, None]
+    c = widths[0]
+    for g, n in zip(globals_, widths[1:], strict=True):
+        bias = bias + torch.matmul(weight[:, c:c + n], g)
+        c += n
+    hidden = torch.relu(F.conv1d(local, first.weight[:, :widths[0]]) + bias)
+    for layer in head[2:-1]:
+        hidden = layer(hidden)
+    last = head[-1]
+    w = last.weight.view(n_cat, rows, -1)[cat_id]
+    b = last.bias.view(n_cat, rows)[cat_id]
+    return torch.bmm(hidden.transpose(1, 2), w.transpose(1, 2)) + b[:, None, :]
 
 
 def reference_key_shapes(cfg: DeformNetConfig | None = None) -> dict[str, tuple[int, ...]]:
