@@ -13,7 +13,7 @@ from spdpose.nocs_files import companion_file, read_nocs_map
 from spdpose.outputs import OutputOptions, render_outputs
 from spdpose.pipeline import Predictor, load_frame
 from spdpose.results import FrameResult
-from spdpose.segment import Segmenter, load_detections
+from spdpose.segment import DEFAULT_SCORE_THRESHOLD, Segmenter, load_detections
 
 
 @dataclass(frozen=True)
@@ -77,13 +77,15 @@ class FrameFiles:
 def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsics, *,
                   intrinsics_source: str = "given", depth_scale: float = 1000.0, seed: int = 0,
                   options: OutputOptions | None = None, timings: bool = True,
-                  segmenter: Segmenter | None = None, score_threshold: float = 0.5,
+                  segmenter: Segmenter | None = None, score_threshold: float | None = None,
                   max_objects: int | None = None) -> tuple[FrameResult, dict[str, bytes]]:
     """Read a frame, detect or read its instances, predict, and render its output files in
     memory.
 
     Detections come from ``files.detections``, else from ``segmenter`` when ``files.masks`` is
-    not given, else from the mask files (NOCS-style companions included).
+    not given, else from the mask files (NOCS-style companions included). ``score_threshold``
+    None means the segmenter's own default (its file's ``spdpose.score_threshold``, else 0.5),
+    and 0.5 for a detections file; the segmenter's entry in the result records the one used.
 
     Nothing is written: the caller stores the returned ``{file name: bytes}`` (the JSON last),
     e.g. with :func:`spdpose.outputs.write_files_atomically`.
@@ -100,6 +102,9 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
     size = (frame.height, frame.width)
     coords = read_nocs_map(files.nocs_map) if files.nocs_map is not None else None
     t1 = time.perf_counter()
+    if score_threshold is None:
+        score_threshold = (segmenter.default_score_threshold if use_segmenter
+                           else DEFAULT_SCORE_THRESHOLD)
     if use_segmenter:
         detections = segmenter.detect(frame.rgb, frame.depth.metres, score_threshold=score_threshold,
                                       max_objects=max_objects)
@@ -113,7 +118,7 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
     result = predictor.predict(frame, detections, seed=seed, nocs_map=coords,
                                inputs=files.record())
     if use_segmenter:
-        result.inputs["segmenter"] = segmenter.info()
+        result.inputs["segmenter"] = {**segmenter.info(), "score_threshold": score_threshold}
     t3 = time.perf_counter()
     stages = {"read": 1e3 * (t1 - t0), "detect": 1e3 * (t2 - t1), **result.timings_ms,
               "total": 1e3 * (t3 - t0)}

@@ -31,6 +31,7 @@ from spdpose.detections import Detection
 from spdpose.errors import InputError
 from spdpose.onnx_session import OpenedModel
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
+from spdpose.segment import score_threshold_from_metadata
 
 KIND = "segmenter-rgbd"
 CONTRACT_VERSION = 1
@@ -218,6 +219,7 @@ class RgbdSegmenter:
                              f"do not match the contract {INPUT_NAME} -> {list(OUTPUT_NAMES)}")
         self.name = meta.get("spdpose.name", self.path.stem)
         self.needs_depth = True
+        self.default_score_threshold = score_threshold_from_metadata(meta, self.path)
 
     def info(self) -> dict:
         """Model identity for result documents."""

@@ -76,6 +76,7 @@ class OnnxSegmenter:
                              f"scores and masks (has outputs {sorted(outputs)})")
         self._input = inputs[0].name
         self.needs_depth = False
+        self.default_score_threshold = score_threshold_from_metadata(meta, self.path)
 
     def info(self) -> dict:
         """Model identity for result documents."""
@@ -108,10 +109,36 @@ class OnnxSegmenter:
         return _finish(dets, score_threshold, max_objects)
 
 
+#: Score threshold of detections when neither the user nor the model names one: the
+#: reference's Mask R-CNN setting.
+DEFAULT_SCORE_THRESHOLD = 0.5
+#: Model metadata key of a segmenter's own default score threshold.
+SCORE_THRESHOLD_KEY = "spdpose.score_threshold"
+
+
+def score_threshold_from_metadata(meta: dict[str, str], path: Path) -> float:
+    """A segmenter file's default score threshold (``spdpose.score_threshold``, in [0, 1]), or
+    :data:`DEFAULT_SCORE_THRESHOLD` when the file names none.
+    """
+    raw = meta.get(SCORE_THRESHOLD_KEY)
+    if raw is None:
+        return DEFAULT_SCORE_THRESHOLD
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise InputError(path, f"malformed segmenter metadata ({SCORE_THRESHOLD_KEY} "
+                         f"{raw[:40]!r} is not a number in [0, 1])")
+    return value
+
+
 class Segmenter(Protocol):
     """What the pipeline needs of a segmenter (both contracts provide it)."""
 
     needs_depth: bool
+    #: threshold used when the caller gives none (from the file's metadata, else 0.5)
+    default_score_threshold: float
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
                score_threshold: float = 0.5, max_objects: int | None = None

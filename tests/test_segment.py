@@ -119,3 +119,46 @@ def test_wrong_kind_of_model_for_segmenter(tiny_model, box_scene):
     res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--segmenter", tiny_model,
                   "--nocs-map", box_scene["coord"])
     assert res.exit_code == 2 and "not a segmenter: it is an spdpose 'deformnet' model" in res.stderr
+
+
+def _with_metadata(src, dst, **entries):
+    import onnx
+
+    model = onnx.load(str(src))
+    for key, value in entries.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
+    onnx.save(model, str(dst))
+    return dst
+
+
+def test_segmenter_file_sets_the_default_score_threshold(box_scene, scene_segmenter, tiny_model,
+                                                         tmp_path):
+    # scores: laptop 0.95, mug 0.9, can 0.8; the file's own threshold 0.85 keeps two of them
+    own = _with_metadata(scene_segmenter, tmp_path / "own.onnx",
+                         **{"spdpose.score_threshold": "0.85"})
+    assert OnnxSegmenter(own).default_score_threshold == 0.85
+    assert OnnxSegmenter(scene_segmenter).default_score_threshold == 0.5  # the reference's
+    common = ["--model", tiny_model, "-o", "-", "--no-timings", "--no-ply"]
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--segmenter", own, *common)
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert [o["category"] for o in doc["objects"]] == ["laptop", "mug"]
+    assert doc["inputs"]["segmenter"]["score_threshold"] == 0.85
+    # an explicit --score-threshold wins over the file's
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--segmenter", own,
+                  "--score-threshold", "0.5", *common)
+    doc = json.loads(res.stdout)
+    assert [o["category"] for o in doc["objects"]] == ["laptop", "mug", "can"]
+    assert doc["inputs"]["segmenter"]["score_threshold"] == 0.5
+
+
+@pytest.mark.parametrize("value", ["high", "1.5", "nan", "-0.1"])
+def test_malformed_score_threshold_metadata_is_refused(scene_segmenter, tiny_model, box_scene,
+                                                       tmp_path, value):
+    bad = _with_metadata(scene_segmenter, tmp_path / "bad.onnx",
+                         **{"spdpose.score_threshold": value})
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--segmenter", bad,
+                  "--model", tiny_model, "-o", tmp_path / "out")
+    assert res.exit_code == 2
+    assert str(bad) in res.stderr and "spdpose.score_threshold" in res.stderr
+    assert not (tmp_path / "out").exists()

@@ -85,7 +85,8 @@ class WorkConfig:
         out_dir: output folder; None when the documents go to stdout and nothing is written.
         segmenter: instance segmenter ONNX path; with it, every frame's detections come from it
             (as ``predict --segmenter``), so frames need no mask files.
-        score_threshold, max_objects: detection filtering, as in ``predict``.
+        score_threshold, max_objects: detection filtering, as in ``predict`` (None: the
+            segmenter's own default threshold).
         device: where the DeformNet runs (``cpu``, ``cuda``), as ``predict --device``.
     """
 
@@ -102,7 +103,7 @@ class WorkConfig:
     timings: bool = True
     out_dir: str | None = None
     segmenter: str | None = None
-    score_threshold: float = 0.5
+    score_threshold: float | None = None
     max_objects: int | None = None
     device: str = "cpu"
 

@@ -83,8 +83,10 @@ def register(app: typer.Typer) -> None:
         segmenter: Path | None = typer.Option(
             None, "--segmenter", help="Instance segmenter ONNX: detections of every frame "
             "(no mask files needed)."),
-        score_threshold: float = typer.Option(
-            0.5, "--score-threshold", help="Minimum detection score (with --segmenter)."),
+        score_threshold: float | None = typer.Option(
+            None, "--score-threshold", help="Minimum detection score (with --segmenter). "
+            "Default: the segmenter file's own (spdpose.score_threshold; 0.3 for the bundled "
+            "one), else 0.5 as the reference."),
         max_objects: int | None = typer.Option(
             None, "--max-objects", help="Keep at most this many detections, best first."),
         nocs_maps: bool = typer.Option(

@@ -58,7 +58,7 @@ def deformnet_or_default(model: Path | None, nocs: bool, nocs_usage: str) -> Pat
     return model
 
 
-def check_output_and_detection_options(ply_frame: str, score_threshold: float,
+def check_output_and_detection_options(ply_frame: str, score_threshold: float | None,
                                        max_objects: int | None) -> None:
     """Refuse bad ``--ply-frame``, ``--score-threshold`` and ``--max-objects`` values."""
     from spdpose.errors import InputError
@@ -67,7 +67,7 @@ def check_output_and_detection_options(ply_frame: str, score_threshold: float,
         raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
     if max_objects is not None and max_objects < 1:
         raise InputError("--max-objects", f"must be at least 1, got {max_objects}")
-    if not 0.0 <= score_threshold <= 1.0:
+    if score_threshold is not None and not 0.0 <= score_threshold <= 1.0:
         raise InputError("--score-threshold", f"must be in [0, 1], got {score_threshold}")
 
 
