@@ -138,11 +138,17 @@ def matmul_gflops(n: int = 2048, repeats: int = 5, threads: int = 0) -> float:
 
 
 def _current_rss_mb() -> float:
+    """Resident set size now, MiB (Linux); elsewhere the process's peak so far."""
     try:
         with open("/proc/self/statm") as fh:
             return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
     except (OSError, ValueError, IndexError):
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        return _maxrss_mb(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, sys.platform)
+
+
+def _maxrss_mb(ru_maxrss: int, platform: str) -> float:
+    """``ru_maxrss`` in MiB: macOS reports bytes, Linux and the BSDs kibibytes."""
+    return ru_maxrss / 2**20 if platform == "darwin" else ru_maxrss / 1024.0
 
 
 class RssSampler:

@@ -28,6 +28,12 @@ def test_spread_and_rss_sampler():
     assert rss.peak_mb > 50
 
 
+def test_maxrss_units_per_platform():
+    # getrusage's ru_maxrss: bytes on macOS, KiB on Linux; both 300 MiB here
+    assert bench._maxrss_mb(300 * 2**20, "darwin") == 300.0
+    assert bench._maxrss_mb(300 * 1024, "linux") == 300.0
+
+
 def test_bench_json_on_given_frames(tiny_model, tmp_path):
     out = tmp_path / "bench.json"
     res = run_cli("bench", "--model", tiny_model, "--model", tiny_model, "--frames-dir",
