@@ -55,10 +55,9 @@ def test_predict_with_no_model_flags_uses_both(tmp_path):
     assert doc["model"]["name"] == "deformnet_lite"
     assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
     # the bundled segmenter's own threshold (chosen on seed-98 frames, models/README.md)
-    assert doc["inputs"]["segmenter"]["score_threshold"] == 0.35
-    # the frame's ground truth holds a bottle, a can and three mugs: at least four detections
-    # lie on distinct labelled objects of their category (centres within 5 cm), and so does
-    # every detection scoring 0.5 or more; at 0.35 one false bottle (0.48) is let through
+    assert doc["inputs"]["segmenter"]["score_threshold"] == 0.4
+    # the frame's ground truth holds a bottle, a can and three mugs: every detection lies on a
+    # labelled object of its category (centre within 5 cm), at least four distinct ones
     label = json.loads((FRAME / "0007_label.json").read_text())
     truth = [(i["category"], np.asarray(i["translation"])) for i in label["instances"]]
 
@@ -68,8 +67,7 @@ def test_predict_with_no_model_flags_uses_both(tmp_path):
 
     matched = [match(o) for o in doc["objects"]]
     assert len({k for k in matched if k is not None}) >= 4
-    assert all(k is not None for o, k in zip(doc["objects"], matched, strict=True)
-               if o["score"] >= 0.5)
+    assert None not in matched, [o["category"] for o in doc["objects"]]
     for obj in doc["objects"]:
         r = np.asarray(obj["rotation"])
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0
