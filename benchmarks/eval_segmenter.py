@@ -23,6 +23,7 @@ from pathlib import Path
 from spdpose.categories import CATEGORIES
 from spdpose.images import read_depth, read_rgb
 from spdpose.nocs_files import read_instance_mask, read_meta
+from spdpose.outputs import umask_mode
 from spdpose.segment import SCORE_THRESHOLD_KEY, open_segmenter
 
 THRESHOLDS = (0.1, 0.3, 0.5)
@@ -77,7 +78,7 @@ def write_default_threshold(model: Path, threshold: float) -> None:
     os.close(fd)
     try:
         onnx.save(m, tmp)
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, umask_mode())
         os.replace(tmp, model)
     finally:
         Path(tmp).unlink(missing_ok=True)
@@ -94,6 +95,8 @@ def main() -> None:  # noqa: D103
                     help="write the threshold of best F1 into the model's metadata")
     args = ap.parse_args()
     thresholds = tuple(sorted(float(t) for t in args.thresholds.split(",")))
+    if not all(0.0 <= t <= 1.0 for t in thresholds):
+        ap.error(f"--thresholds must lie in [0, 1], got {args.thresholds}")
     tp, n_pred, n_gt = match_counts(args.folder, args.model, thresholds, args.frames)
     f1 = {}
     for t in thresholds:

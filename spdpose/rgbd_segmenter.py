@@ -31,7 +31,7 @@ from spdpose.detections import Detection
 from spdpose.errors import InputError
 from spdpose.onnx_session import OpenedModel
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
-from spdpose.segment import score_threshold_from_metadata
+from spdpose.segment import DEFAULT_SCORE_THRESHOLD, score_threshold_from_metadata
 
 KIND = "segmenter-rgbd"
 CONTRACT_VERSION = 1
@@ -227,7 +227,8 @@ class RgbdSegmenter:
                 "categories": list(self.categories)}
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = 0.5, max_objects: int | None = None) -> list[Detection]:
+               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
+               ) -> list[Detection]:
         """Detections of one frame.
 
         Args:

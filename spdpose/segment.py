@@ -43,6 +43,30 @@ def _box_from_xyxy(box, height: int, width: int) -> tuple[int, int, int, int]:
     return y1i, x1i, max(y2i, y1i + 1), max(x2i, x1i + 1)
 
 
+#: Score threshold of detections when neither the user nor the model names one: the
+#: reference's Mask R-CNN setting.
+DEFAULT_SCORE_THRESHOLD = 0.5
+#: Model metadata key of a segmenter's own default score threshold.
+SCORE_THRESHOLD_KEY = "spdpose.score_threshold"
+
+
+def score_threshold_from_metadata(meta: dict[str, str], path: Path) -> float:
+    """A segmenter file's default score threshold (``spdpose.score_threshold``, in [0, 1]), or
+    :data:`DEFAULT_SCORE_THRESHOLD` when the file names none.
+    """
+    raw = meta.get(SCORE_THRESHOLD_KEY)
+    if raw is None:
+        return DEFAULT_SCORE_THRESHOLD
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise InputError(path, f"malformed segmenter metadata ({SCORE_THRESHOLD_KEY} "
+                         f"{raw[:40]!r} is not a number in [0, 1])")
+    return value
+
+
 class OnnxSegmenter:
     """An ONNX instance segmenter in the segmenter contract.
 
@@ -84,7 +108,8 @@ class OnnxSegmenter:
                 "sha256": self.sha256, "categories": sorted(set(self.label_map.values()))}
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = 0.5, max_objects: int | None = None) -> list[Detection]:
+               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
+               ) -> list[Detection]:
         """Detections of one image.
 
         Args:
@@ -109,39 +134,16 @@ class OnnxSegmenter:
         return _finish(dets, score_threshold, max_objects)
 
 
-#: Score threshold of detections when neither the user nor the model names one: the
-#: reference's Mask R-CNN setting.
-DEFAULT_SCORE_THRESHOLD = 0.5
-#: Model metadata key of a segmenter's own default score threshold.
-SCORE_THRESHOLD_KEY = "spdpose.score_threshold"
-
-
-def score_threshold_from_metadata(meta: dict[str, str], path: Path) -> float:
-    """A segmenter file's default score threshold (``spdpose.score_threshold``, in [0, 1]), or
-    :data:`DEFAULT_SCORE_THRESHOLD` when the file names none.
-    """
-    raw = meta.get(SCORE_THRESHOLD_KEY)
-    if raw is None:
-        return DEFAULT_SCORE_THRESHOLD
-    try:
-        value = float(raw)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value <= 1.0:
-        raise InputError(path, f"malformed segmenter metadata ({SCORE_THRESHOLD_KEY} "
-                         f"{raw[:40]!r} is not a number in [0, 1])")
-    return value
-
-
 class Segmenter(Protocol):
     """What the pipeline needs of a segmenter (both contracts provide it)."""
 
     needs_depth: bool
-    #: threshold used when the caller gives none (from the file's metadata, else 0.5)
+    #: threshold used when the caller gives none (from the file's metadata, else
+    #: DEFAULT_SCORE_THRESHOLD)
     default_score_threshold: float
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = 0.5, max_objects: int | None = None
+               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
                ) -> list[Detection]:
         """Detections of one frame, best first."""
 

@@ -197,10 +197,14 @@ class DeformNet(nn.Module):
         self.instance_global = _mlp(local, cfg.inst_global, pool=True)
         self.category_local = _mlp(3, cfg.cat_local)
         self.category_global = _mlp(cfg.cat_local[-1], cfg.cat_global, pool=True)
-        self.assignment = _mlp(local + cfg.inst_global[-1] + cfg.cat_global[-1],
-                               (*cfg.head, cfg.n_cat * cfg.nv_prior), last_relu=False)
-        self.deformation = _mlp(cfg.cat_local[-1] + cfg.cat_global[-1] + cfg.inst_global[-1],
-                                (*cfg.head, cfg.n_cat * 3), last_relu=False)
+        # Channel widths of the heads' concatenated inputs, in the reference's order (per-point
+        # features, then the two global vectors): the heads' sizes and the split heads' slices.
+        self._assign_widths = (local, cfg.inst_global[-1], cfg.cat_global[-1])
+        self._deform_widths = (cfg.cat_local[-1], cfg.cat_global[-1], cfg.inst_global[-1])
+        self.assignment = _mlp(sum(self._assign_widths), (*cfg.head, cfg.n_cat * cfg.nv_prior),
+                               last_relu=False)
+        self.deformation = _mlp(sum(self._deform_widths), (*cfg.head, cfg.n_cat * 3),
+                                last_relu=False)
         # Small initial deformations, as the reference initialises them.
         nn.init.normal_(self.deformation[-1].weight, 0.0, 1e-4)
 
@@ -226,14 +230,10 @@ class DeformNet(nn.Module):
         cat_local = self.category_local(prior.transpose(1, 2))
         cat_global = self.category_global(cat_local)
         if self.select_rows and self.split_heads:
-            cfg = self.cfg
-            local_c = cfg.geometry[-1] + cfg.color
             assign = _split_head(self.assignment, inst_local, (inst_global, cat_global),
-                                 (local_c, cfg.inst_global[-1], cfg.cat_global[-1]),
-                                 cat_id, self.n_cat, nv)
+                                 self._assign_widths, cat_id, self.n_cat, nv)
             deltas = _split_head(self.deformation, cat_local, (cat_global, inst_global),
-                                 (cfg.cat_local[-1], cfg.cat_global[-1], cfg.inst_global[-1]),
-                                 cat_id, self.n_cat, 3)
+                                 self._deform_widths, cat_id, self.n_cat, 3)
             return assign, deltas
         assign_feat = torch.cat([inst_local, inst_global.expand(-1, -1, n_pts),
                                  cat_global.expand(-1, -1, n_pts)], dim=1)
@@ -257,11 +257,17 @@ def _selected_rows(head: nn.Sequential, feat: torch.Tensor, cat_id: torch.Tensor
     of each sample's category: (B, rows, N). Row block c is rows c*rows .. (c+1)*rows - 1, as
     in the reference's view of the full output.
     """
-    hidden = head[:-1](feat)
-    last = head[-1]
-    weight = last.weight.view(n_cat, rows, -1)[cat_id]
-    bias = last.bias.view(n_cat, rows)[cat_id]
-    return torch.bmm(weight, hidden) + bias.unsqueeze(2)
+    weight, bias = _category_block(head[-1], cat_id, n_cat, rows)
+    return torch.bmm(weight, head[:-1](feat)) + bias.unsqueeze(2)
+
+
+def _category_block(last: nn.Conv1d, cat_id: torch.Tensor, n_cat: int, rows: int
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sample's category block of a last 1x1 layer's rows: weight (B, rows, C) and bias
+    (B, rows). Block c is rows c*rows .. (c+1)*rows - 1, as in the reference's view of the full
+    output.
+    """
+    return last.weight.view(n_cat, rows, -1)[cat_id], last.bias.view(n_cat, rows)[cat_id]
 
 
 def _split_head(head: nn.Sequential, local: torch.Tensor, globals_: tuple[torch.Tensor, ...],
@@ -271,8 +277,8 @@ def _split_head(head: nn.Sequential, local: torch.Tensor, globals_: tuple[torch.
 
     The first 1x1 layer is linear in its input, so ``W [local; g1; g2] + b`` equals
     ``W_local local + (W_g1 g1 + W_g2 g2 + b)``: the bracket is one vector per instance, added
-    as a bias. The last layer keeps only the selected category's block of rows, as
-    :func:`_selected_rows`.
+    as a bias. The last layer keeps only the selected category's block of rows
+    (:func:`_category_block`).
 
     Args:
         head: the reference's head (conv, ReLU, conv, ReLU, conv).
@@ -295,9 +301,7 @@ def _split_head(head: nn.Sequential, local: torch.Tensor, globals_: tuple[torch.
     hidden = torch.relu(F.conv1d(local, first.weight[:, :widths[0]]) + bias)
     for layer in head[2:-1]:
         hidden = layer(hidden)
-    last = head[-1]
-    w = last.weight.view(n_cat, rows, -1)[cat_id]
-    b = last.bias.view(n_cat, rows)[cat_id]
+    w, b = _category_block(head[-1], cat_id, n_cat, rows)
     return torch.bmm(hidden.transpose(1, 2), w.transpose(1, 2)) + b[:, None, :]
 
 
