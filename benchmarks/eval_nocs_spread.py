@@ -1,0 +1,77 @@
+"""Per category, how far a DeformNet checkpoint's predicted NOCS coordinates collapse toward the
+prior's centre, on the instances of held-out NOCS-layout frames (ground-truth masks, the
+training cache's cutting rules, 1024 points, no jitter). Needs PyTorch.
+
+    python benchmarks/eval_nocs_spread.py HELDOUT_DIR models/checkpoints/deformnet_lite.pt \
+        --cache CACHE_DIR
+
+Columns (means over the category's instances): the four training losses (Chamfer, the
+correspondence smooth-L1, assignment entropy in nats, deformation norm), ``spread`` (the
+per-axis standard deviation of the predicted NOCS coordinates over that of the true ones,
+averaged over the axes: 1 when the prediction spans the object, near 0 when every point is
+assigned to the prior's centre) and ``error`` (mean distance between predicted and true NOCS
+coordinates, NOCS units). A small spread inflates Umeyama's scale and so the box.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+PRIORS = Path(__file__).resolve().parents[1] / "models" / "priors" / "priors_synth.npy"
+
+
+def main() -> None:  # noqa: D103
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("folder", type=Path)
+    ap.add_argument("checkpoint", type=Path)
+    ap.add_argument("--cache", type=Path, required=True,
+                    help="folder for the cut instances (reused when it matches)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    import torch
+
+    from spdpose.categories import CATEGORIES
+    from spdpose.train.deformnet_data import build_instances
+    from spdpose.train.deformnet_train import TrainSettings, make_batch, spd_losses
+    from spdpose.train.network import DeformNet, DeformNetConfig
+
+    torch.set_num_threads(args.threads)
+    saved = torch.load(args.checkpoint, weights_only=True)
+    crop = int(saved["crop_size"])
+    net = DeformNet(DeformNetConfig.from_dict(saved["config"]), select_rows=True)
+    net.load_state_dict(saved["model"])
+    net.eval()
+    data = build_instances([args.folder], args.cache, crop_size=crop, workers=2)
+    priors = np.load(PRIORS, allow_pickle=False)
+    settings = TrainSettings(train_points=1024, shift_m=0.0, colour_jitter=0.0)
+    rng = np.random.default_rng(0)
+    rows: dict[int, list[tuple[float, ...]]] = {c: [] for c in range(len(CATEGORIES))}
+    with torch.no_grad():
+        for start in range(0, len(data), 32):
+            idx = np.arange(start, min(start + 32, len(data)))
+            points, img, choose, cat, prior, nocs, model = make_batch(data, idx, priors, settings,
+                                                                      rng)
+            assign, deltas = net(points, img, choose, cat, prior)
+            coords = torch.bmm(torch.softmax(assign, dim=2), prior + deltas)
+            for b in range(len(idx)):
+                sl = slice(b, b + 1)
+                losses = spd_losses(assign[sl], deltas[sl], prior[sl], nocs[sl], model[sl])
+                spread = float(coords[b].std(0).mean() / nocs[b].std(0).mean())
+                error = float((coords[b] - nocs[b]).norm(dim=1).mean())
+                rows[int(cat[b])].append((float(losses["chamfer"]), float(losses["corr"]),
+                                          float(losses["entropy"]), float(losses["deform"]),
+                                          spread, error))
+    print("category    n  chamfer   corr  entropy  deform  spread  error")
+    for c, r in rows.items():
+        if not r:
+            continue
+        m = np.mean(np.array(r), axis=0)
+        print(f"{CATEGORIES[c]:<8} {len(r):4d}  {m[0]:.5f}  {m[1]:.3f}  {m[2]:7.2f}  {m[3]:.4f}"
+              f"  {m[4]:6.2f}  {m[5]:.3f}")
+
+
+if __name__ == "__main__":
+    main()
