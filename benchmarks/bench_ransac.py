@@ -3,6 +3,7 @@
 Usage:
 
     .venv/bin/python benchmarks/bench_ransac.py [--points 1024] [--repeats 200]
+        [--compare OLD_ALIGN.py] [--model-frames N]
 
 Correspondences: ``--points`` NOCS points in the unit cube mapped by a known similarity (scale
 0.2, 0.8 m away) with 2 mm noise, and a share of them replaced by outliers (0, 30, 50, 70 %), so
@@ -13,6 +14,15 @@ with the reference's parameters (5-point samples, 128 hypotheses, 1/10 diameter,
 - ``spdpose-svd-fits``: the same with the hypotheses fitted by the batched LAPACK SVD
 - ``per-hypothesis loop``: the reference's sequential loop (one Umeyama SVD and one residual pass
   per hypothesis, early stop), as a plain numpy implementation would write it
+- ``compare`` (with ``--compare FILE``): ``ransac_umeyama`` of another version of
+  ``spdpose/align.py``, e.g. ``git show REV:spdpose/align.py > /tmp/align_rev.py``, for an A/B of
+  a change measured side by side
+
+``--model-frames N`` adds a row of real correspondence sets: the RANSAC inputs of ``spdpose
+batch`` with the bundled models (segmenter and DeformNet) on N synthetic frames (seed 0, 4
+objects each), each set timed once per repeat; its figures are medians over all calls. The
+answers of ``compare`` are checked against ``spdpose`` on every set (the largest sRT difference
+and whether the inliers agree).
 
 Prints JSON on stdout: median and 10th/90th percentile ms per call, and the hypotheses used.
 """
@@ -20,9 +30,13 @@ Prints JSON on stdout: median and 10th/90th percentile ms per call, and the hypo
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -62,26 +76,58 @@ def _svd_fit(both):
     return align.umeyama_batch(both[..., :3], both[..., 3:])
 
 
-def main() -> None:  # noqa: D103
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--points", type=int, default=1024)
-    parser.add_argument("--repeats", type=int, default=200)
-    args = parser.parse_args()
+def _load_align(path: Path):
+    """``ransac_umeyama`` of another copy of spdpose/align.py (a module of its own)."""
+    spec = importlib.util.spec_from_file_location("align_compare", path)
+    if spec is None or spec.loader is None:
+        raise SystemExit(f"{path}: not a Python file")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["align_compare"] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module.ransac_umeyama
+
+
+def model_correspondences(frames: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (NOCS, camera points) sets that ``spdpose batch`` with the bundled models fits."""
+    import spdpose.pipeline as pipeline
+    from spdpose.bench import default_model_paths, synth_frames
+    from spdpose.cli import build_app
+
+    model, segmenter = default_model_paths()
+    sets = []
+    fit = pipeline.ransac_umeyama
+
+    def record(src, tgt, rng, **kw):
+        sets.append((np.array(src, np.float64), np.array(tgt, np.float64)))
+        return fit(src, tgt, rng, **kw)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        synth_frames(Path(tmp) / "frames", frames, seed=0, objects=4)
+        pipeline.ransac_umeyama = record
+        try:
+            build_app()(["batch", f"{tmp}/frames", "-o", f"{tmp}/out", "-m", str(model),
+                         "--segmenter", str(segmenter), "--no-ply", "-q"], standalone_mode=False)
+        finally:
+            pipeline.ransac_umeyama = fit
+    return sets
+
+
+def _summary(ts: list[float]) -> dict:
+    return {"median_ms": round(float(np.median(ts)), 3),
+            "p10_ms": round(float(np.percentile(ts, 10)), 3),
+            "p90_ms": round(float(np.percentile(ts, 90)), 3)}
+
+
+def _time_row(variants: dict, sets: list, repeats: int) -> dict[str, list[float]]:
     horn = align._horn_fit
-    variants = {
-        "spdpose": lambda s, t, r: align.ransac_umeyama(s, t, r),
-        "spdpose-svd-fits": None,
-        "per-hypothesis loop": per_hypothesis_loop,
-    }
-    out = {"points": args.points, "repeats": args.repeats, "load_before": os.getloadavg(),
-           "rows": []}
-    for outliers in (0.0, 0.3, 0.5, 0.7):
-        src, tgt = _problem(args.points, outliers, 0)
-        used = align.ransac_umeyama(src, tgt, np.random.default_rng(0)).n_hypotheses
-        times: dict[str, list[float]] = {k: [] for k in variants}
-        for rep in range(args.repeats):  # interleaved, so that all see the same load
-            for name, fn in variants.items():
-                rng = np.random.default_rng(rep)
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    for rep in range(repeats):  # interleaved, so that all see the same load
+        for k, (src, tgt) in enumerate(sets):
+            order = list(variants.items())
+            if (rep + k) % 2:
+                order.reverse()
+            for name, fn in order:
+                rng = np.random.default_rng(rep * len(sets) + k)
                 if name == "spdpose-svd-fits":
                     align._horn_fit = _svd_fit
                     fn = variants["spdpose"]
@@ -89,11 +135,59 @@ def main() -> None:  # noqa: D103
                 fn(src, tgt, rng)
                 times[name].append(1e3 * (time.perf_counter() - t))
                 align._horn_fit = horn
+    return times
+
+
+def _agreement(other, sets: list) -> dict:
+    worst, same = 0.0, True
+    for k, (src, tgt) in enumerate(sets):
+        a = align.ransac_umeyama(src, tgt, np.random.default_rng(k))
+        b = other(src, tgt, np.random.default_rng(k))
+        worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
+        same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
+    return {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}
+
+
+def main() -> None:  # noqa: D103
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=1024)
+    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--compare", type=Path, help="another spdpose/align.py to time beside")
+    parser.add_argument("--model-frames", type=int, default=0,
+                        help="add a row of the bundled models' correspondences on N frames")
+    args = parser.parse_args()
+    variants = {
+        "spdpose": lambda s, t, r: align.ransac_umeyama(s, t, r),
+        "spdpose-svd-fits": None,
+        "per-hypothesis loop": per_hypothesis_loop,
+    }
+    other = None
+    if args.compare is not None:
+        other = _load_align(args.compare)
+        variants["compare"] = other
+    out = {"points": args.points, "repeats": args.repeats, "compare": str(args.compare or ""),
+           "load_before": os.getloadavg(), "rows": []}
+    for outliers in (0.0, 0.3, 0.5, 0.7):
+        src, tgt = _problem(args.points, outliers, 0)
+        used = align.ransac_umeyama(src, tgt, np.random.default_rng(0)).n_hypotheses
+        times = _time_row(variants, [(src, tgt)], args.repeats)
         row = {"outliers": outliers, "hypotheses_used": used}
-        for name, ts in times.items():
-            row[name] = {"median_ms": round(float(np.median(ts)), 3),
-                         "p10_ms": round(float(np.percentile(ts, 10)), 3),
-                         "p90_ms": round(float(np.percentile(ts, 90)), 3)}
+        row.update({name: _summary(ts) for name, ts in times.items()})
+        if other is not None:
+            row["compare_answers"] = _agreement(other, [(src, tgt)])
+        out["rows"].append(row)
+    if args.model_frames > 0:
+        sets = model_correspondences(args.model_frames)
+        used = [align.ransac_umeyama(s, t, np.random.default_rng(k)).n_hypotheses
+                for k, (s, t) in enumerate(sets)]
+        times = _time_row(variants, sets, max(1, args.repeats // max(1, len(sets))))
+        row = {"outliers": "bundled models", "frames": args.model_frames, "sets": len(sets),
+               "points_median": float(np.median([len(s) for s, _ in sets])),
+               "hypotheses_used": float(np.median(used)),
+               "share_using_all_hypotheses": round(float(np.mean(np.array(used) == 128)), 3)}
+        row.update({name: _summary(ts) for name, ts in times.items()})
+        if other is not None:
+            row["compare_answers"] = _agreement(other, sets)
         out["rows"].append(row)
     out["load_after"] = os.getloadavg()
     print(json.dumps(out, indent=2))

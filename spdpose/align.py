@@ -11,7 +11,9 @@ by the trigonometric cubic formula, a Newton polish on the characteristic polyno
 adjugate) instead of one LAPACK SVD per hypothesis, with the SVD kept for the rare
 ill-conditioned sample; scoring is one matrix product of per-point features with per-hypothesis
 coefficients. Both give the reference's answers up to rounding (tested against the SVD and
-against a plain per-hypothesis loop); the final refit is the SVD Umeyama.
+against a plain per-hypothesis loop). The final refit is the SVD Umeyama of the best inliers, with
+their means and covariance summed from the same features (one matrix-vector product); hypotheses
+are scored in chunks of 16, 48 and 64 so that an early stop skips the rest.
 """
 
 from __future__ import annotations
@@ -94,7 +96,7 @@ def umeyama_batch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, .
     cov = np.ascontiguousarray(np.swapaxes(ct, 1, 2)) @ cs / k
     u, d, vt = np.linalg.svd(cov)
     # A reflection would fit better than any rotation: flip the weakest axis instead.
-    flip = np.linalg.det(u) * np.linalg.det(vt) < 0.0
+    flip = _det3(u) * _det3(vt) < 0.0
     d = d.copy()
     d[flip, -1] *= -1.0
     u = u.copy()
@@ -202,7 +204,7 @@ def umeyama_batch_fast(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarr
 def _horn_fit(both: np.ndarray) -> tuple[np.ndarray, ...]:
     """:func:`umeyama_batch_fast` of (B, K, 6) float64 sets (source xyz, target xyz)."""
     b, k = both.shape[:2]
-    mu = both.sum(axis=1) * (1.0 / k)
+    mu = np.full(k, 1.0 / k) @ both  # (B, 6); a matrix product beats a middle-axis sum
     c = both - mu[:, None, :]
     # (Contiguous operands: numpy's stacked matmul is several times slower on transposed views.)
     cov = np.ascontiguousarray(np.swapaxes(c, 1, 2)) @ c * (1.0 / k)  # (B, 6, 6)
@@ -298,9 +300,11 @@ class _Scorer:
     """
 
     def __init__(self, src: np.ndarray, tgt: np.ndarray):
-        self.mu_s = src.mean(axis=0)
-        self.mu_t = tgt.mean(axis=0)
         n = src.shape[0]
+        # (A matrix product: numpy's axis-0 reductions of (N, 3) arrays are ~10x slower.)
+        weights = np.full(n, 1.0 / n)
+        self.mu_s = weights @ src
+        self.mu_t = weights @ tgt
         feats = np.empty((17, n))
         q = feats[9:12]
         p = feats[12:15]
@@ -313,8 +317,40 @@ class _Scorer:
         #: 2 x the largest distance of a source point from the source centroid.
         self.diameter = 2.0 * float(np.sqrt(feats[16].max()))
 
+    def refit(self, inliers: np.ndarray) -> Similarity:
+        """Umeyama's similarity of the inlier subset, from the features' moments.
+
+        Sums over the subset of the centred features give its means, cross-covariance and
+        source variance in one matrix-vector product (the SVD of the 3x3 cross-covariance
+        follows :func:`umeyama_batch`).
+        """
+        k = float(np.count_nonzero(inliers))
+        if k < 1:
+            return Similarity(float("nan"), np.eye(3), np.zeros(3))
+        sums = self.feats @ inliers.astype(np.float64) * (1.0 / k)
+        q_bar, p_bar = sums[9:12], sums[12:15]
+        cov = sums[:9].reshape(3, 3) - np.outer(q_bar, p_bar)
+        var_s = sums[16] - p_bar @ p_bar
+        u, d, vt = np.linalg.svd(cov)
+        rotation = u @ vt
+        if np.linalg.det(rotation) < 0.0:  # det(u) det(vt): a reflection; flip the weakest axis
+            d[-1] = -d[-1]
+            u[:, -1] = -u[:, -1]
+            rotation = u @ vt
+        scale = float(d.sum() / var_s) if var_s > 1e-18 else float("nan")
+        translation = (self.mu_t + q_bar) - scale * rotation @ (self.mu_s + p_bar)
+        return Similarity(scale, rotation, translation)
+
     def inliers(self, scale, rotation, translation, threshold) -> np.ndarray:
         """(H, N) bool, as :func:`_inliers`."""
+        return self.test(*self.coefficients(scale, rotation, translation, threshold))
+
+    def coefficients(self, scale, rotation, translation, threshold) -> tuple[np.ndarray, ...]:
+        """(H, 17) coefficients and (H,) limits of H hypotheses for :meth:`test`.
+
+        Computed for all hypotheses at once: per chunk, these small-array operations would cost
+        as much as the product they prepare.
+        """
         g = scale[:, None, None] * rotation
         e = translation + np.einsum("hij,j->hi", g, self.mu_s) - self.mu_t
         coef = np.empty((len(scale), 17))
@@ -328,16 +364,31 @@ class _Scorer:
         const = np.einsum("hi,hi->h", e, e)
         limit = threshold * threshold - const
         limit[bad | ~(threshold > 0)] = -1.0  # never an inlier (the product is 0 there)
+        return coef, limit
+
+    def test(self, coef: np.ndarray, limit: np.ndarray) -> np.ndarray:
+        """(H, N) bool: the inlier test of :meth:`coefficients`' rows."""
         # Products small enough for one BLAS thread: a multi-threaded OpenBLAS call here
         # fights onnxruntime's spinning threads (and anything else running) and can take
         # 10-30x longer on a busy machine.
         rows = max(1, _BLAS_ONE_THREAD // (17 * self.feats.shape[1]))
-        if len(scale) <= rows:
+        if len(coef) <= rows:
             return coef @ self.feats < limit[:, None]
-        out = np.empty((len(scale), self.feats.shape[1]))
-        for i in range(0, len(scale), rows):
+        out = np.empty((len(coef), self.feats.shape[1]))
+        for i in range(0, len(coef), rows):
             np.matmul(coef[i:i + rows], self.feats, out=out[i:i + rows])
         return out < limit[:, None]
+
+
+#: Hypotheses scored per chunk before the early-stop test (16, then 48, then the rest).
+_CHUNKS = (16, 48)
+
+
+def _count_rows(mask: np.ndarray) -> np.ndarray:
+    """(H,) true entries per row of an (H, N) bool array."""
+    if mask.shape[1] < 65536:  # byte sums in uint16 are exact there, and 3-4x faster than bool sums
+        return mask.view(np.uint8).sum(axis=1, dtype=np.uint16)
+    return mask.sum(axis=1)
 
 
 def ransac_umeyama(
@@ -407,10 +458,15 @@ def _ransac(src, tgt, rng, max_hypotheses, sample_size, threshold_ratio, confide
     scale, rotation, translation = _horn_fit(np.concatenate([src, tgt], axis=1)[idx])
     ok = np.isfinite(scale) & (scale > 0)
     threshold = np.where(ok, scale * threshold_ratio * diameter, 0.0)
+    coef, limit = scorer.coefficients(scale, rotation, translation, threshold)
     # Score in chunks (most fits stop within the first few hypotheses; bounded memory for large
     # N) and stop at the chunk in which the sequential loop would have stopped.
     cap = int(max(1, 2_000_000 // n))
-    bounds = [0, min(16, cap)]
+    bounds = [0]
+    for step in _CHUNKS:
+        bounds.append(min(bounds[-1] + min(step, cap), max_hypotheses))
+        if bounds[-1] == max_hypotheses:
+            break
     while bounds[-1] < max_hypotheses:
         bounds.append(min(bounds[-1] + cap, max_hypotheses))
     ratios = np.zeros(max_hypotheses)
@@ -419,8 +475,8 @@ def _ransac(src, tgt, rng, max_hypotheses, sample_size, threshold_ratio, confide
     masks = []
     for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
         sl = slice(start, stop)
-        masks.append(scorer.inliers(scale[sl], rotation[sl], translation[sl], threshold[sl]))
-        ratios[sl] = masks[-1].sum(axis=1) / n
+        masks.append(scorer.test(coef[sl], limit[sl]))
+        ratios[sl] = _count_rows(masks[-1]) / n
         best_so_far = np.maximum(np.maximum.accumulate(ratios[sl]), best_prev)
         best_prev = float(best_so_far[-1])
         i = np.arange(start, stop)
@@ -434,7 +490,7 @@ def _ransac(src, tgt, rng, max_hypotheses, sample_size, threshold_ratio, confide
     inliers = masks[chunk][best - bounds[chunk]]
     if best_ratio < min_inlier_ratio or best_ratio == 0.0:
         return RansacResult(Similarity.identity(), False, best_ratio, inliers, n_used)
-    fit = umeyama(src[inliers], tgt[inliers])
+    fit = scorer.refit(inliers)
     if not np.isfinite(fit.scale) or fit.scale <= 0:
         return RansacResult(Similarity.identity(), False, best_ratio, inliers, n_used)
     return RansacResult(fit, True, best_ratio, inliers, n_used)

@@ -22,7 +22,7 @@ from spdpose.detections import Detection
 from spdpose.errors import InputError
 from spdpose.images import DepthImage, read_depth, read_rgb
 from spdpose.outputs import frame_stem
-from spdpose.preprocess import MIN_POINTS, prepare_instance
+from spdpose.preprocess import MIN_POINTS, first_occurrences, prepare_instance
 from spdpose.results import (
     STATUS_FIT_FAILED,
     STATUS_OK,
@@ -194,7 +194,7 @@ class Predictor:
                 continue
             k = row[i]
             # Several samples can fall on one crop pixel; the reference keeps each pixel once.
-            _, first = np.unique(inst.choose, return_index=True)
+            first = first_occurrences(inst.choose)
             shape = out.shape[k]
             fit = ransac_umeyama(out.nocs[k, first], inst.points[first], rng)
             doc.objects.append(_fitted_object(det, inst.n_valid, fit, 2.0 * np.abs(shape).max(axis=0),

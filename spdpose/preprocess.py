@@ -156,6 +156,26 @@ def remap_choose(choose: np.ndarray, window_size: int, crop_size: int) -> np.nda
     return (np.floor(rows * ratio) * crop_size + np.floor(cols * ratio)).astype(np.int64)
 
 
+def first_occurrences(values: np.ndarray) -> np.ndarray:
+    """Index of the first occurrence of each distinct value, in increasing order of the value.
+
+    ``np.unique(values, return_index=True)[1]`` (the same stable sort) without its wrapper,
+    which costs more than the sort for the 1024 crop indices of one instance.
+
+    Args:
+        values: (N,) integers, e.g. the crop indices of the sampled points.
+
+    Returns:
+        (M,) int64 indices into ``values``, M the number of distinct values.
+    """
+    order = np.argsort(values, kind="stable")
+    ordered = values[order]
+    starts = np.empty(len(values), bool)
+    starts[:1] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=starts[1:])
+    return order[starts]
+
+
 def window_points(choose: np.ndarray, window: Window, depth_m: np.ndarray,
                   intrinsics: Intrinsics) -> np.ndarray:
     """Camera-frame points (n, 3) float32, metres, of flat window indices."""

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from spdpose.align import ransac_umeyama, umeyama, umeyama_batch
+from spdpose.align import _Scorer, ransac_umeyama, umeyama, umeyama_batch
 from spdpose.rotations import rotation_angle_deg
 
 from .scenes import rotation_xyz
@@ -123,3 +123,18 @@ def test_ransac_degenerate_inputs_do_not_crash():
     res = ransac_umeyama(src, tgt, rng)
     assert res.success and rotation_angle_deg(res.transform.rotation, rot) < 1e-6
     assert not res.inliers[:10].any()
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_refit_from_feature_moments_equals_umeyama_of_the_subset(mirror):
+    # The refit sums the scorer's centred features over the inliers instead of gathering them;
+    # a mirrored target forces the reflection branch (det(U) det(V) < 0).
+    rng = np.random.default_rng(12)
+    src, _, _, _, tgt = _known(rng, 400)
+    if mirror:
+        tgt = tgt * np.array([-1.0, 1.0, 1.0])
+    mask = rng.random(len(src)) < 0.3
+    fit = _Scorer(src, tgt).refit(mask)
+    ref = umeyama(src[mask], tgt[mask])
+    np.testing.assert_allclose(fit.matrix, ref.matrix, atol=1e-12)
+    assert np.linalg.det(fit.rotation) == pytest.approx(1.0)

@@ -8,6 +8,7 @@ from spdpose.preprocess import (
     Window,
     colour_crop,
     crop_window,
+    first_occurrences,
     mask_bbox,
     prepare_instance,
     remap_choose,
@@ -125,3 +126,12 @@ def test_prepare_instance_points_and_too_few_rule():
     v = inst.points[:, 1] * 500 / 0.8 + 24
     assert mask[np.round(v).astype(int), np.round(u).astype(int)].all()
     assert inst.choose.max() < 64 and inst.choose.dtype == np.int64
+
+
+@pytest.mark.parametrize("n, high", [(1, 5), (1024, 9216), (1024, 300), (50, 3)])
+def test_first_occurrences_equals_numpy_unique_return_index(n, high):
+    values = np.random.default_rng(n + high).integers(0, high, size=n)
+    want = np.unique(values, return_index=True)[1]
+    got = first_occurrences(values)
+    np.testing.assert_array_equal(got, want)
+    assert (values[got][1:] > values[got][:-1]).all()
