@@ -11,6 +11,13 @@ per-axis standard deviation of the predicted NOCS coordinates over that of the t
 averaged over the axes: 1 when the prediction spans the object, near 0 when every point is
 assigned to the prior's centre) and ``error`` (mean distance between predicted and true NOCS
 coordinates, NOCS units). A small spread inflates Umeyama's scale and so the box.
+
+``--by-view`` adds, for the three categories without a symmetry axis, rows split by the side
+they are seen from: the direction to the camera in the object's NOCS frame (from Umeyama's fit of
+the true NOCS coordinates to the camera points) has a positive component along the axis of the
+feature that tells the sides apart (camera: +z, the lens; mug: +x, the handle; laptop: +x, the
+open side facing the screen) or not. When a category is good from one side and collapsed from
+the other, the two sides' depth and colour look alike to the network.
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+
+#: Axis of the NOCS frame whose sign tells the sides of the category apart (reference-facts.md).
+FRONT_AXIS = {"camera": 2, "mug": 0, "laptop": 0}
 
 PRIORS = Path(__file__).resolve().parents[1] / "models" / "priors" / "priors_synth.npy"
 
@@ -30,9 +40,12 @@ def main() -> None:  # noqa: D103
     ap.add_argument("--cache", type=Path, required=True,
                     help="folder for the cut instances (reused when it matches)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--by-view", action="store_true",
+                    help="split camera, mug and laptop by the side they are seen from")
     args = ap.parse_args()
     import torch
 
+    from spdpose.align import umeyama
     from spdpose.categories import CATEGORIES
     from spdpose.train.deformnet_data import build_instances
     from spdpose.train.deformnet_train import TrainSettings, make_batch, spd_losses
@@ -49,6 +62,7 @@ def main() -> None:  # noqa: D103
     settings = TrainSettings(train_points=1024, shift_m=0.0, colour_jitter=0.0)
     rng = np.random.default_rng(0)
     rows: dict[int, list[tuple[float, ...]]] = {c: [] for c in range(len(CATEGORIES))}
+    sides: dict[str, list[tuple[float, ...]]] = {}
     with torch.no_grad():
         for start in range(0, len(data), 32):
             idx = np.arange(start, min(start + 32, len(data)))
@@ -61,15 +75,23 @@ def main() -> None:  # noqa: D103
                 losses = spd_losses(assign[sl], deltas[sl], prior[sl], nocs[sl], model[sl])
                 spread = float(coords[b].std(0).mean() / nocs[b].std(0).mean())
                 error = float((coords[b] - nocs[b]).norm(dim=1).mean())
-                rows[int(cat[b])].append((float(losses["chamfer"]), float(losses["corr"]),
-                                          float(losses["entropy"]), float(losses["deform"]),
-                                          spread, error))
-    print("category    n  chamfer   corr  entropy  deform  spread  error")
-    for c, r in rows.items():
+                row = (float(losses["chamfer"]), float(losses["corr"]),
+                       float(losses["entropy"]), float(losses["deform"]), spread, error)
+                rows[int(cat[b])].append(row)
+                name = CATEGORIES[int(cat[b])]
+                if args.by_view and name in FRONT_AXIS:
+                    fit = umeyama(nocs[b].numpy().astype(np.float64),
+                                  points[b].numpy().astype(np.float64))
+                    to_camera = fit.rotation.T @ -fit.translation
+                    side = "front" if to_camera[FRONT_AXIS[name]] > 0 else "back"
+                    sides.setdefault(f"{name} ({side})", []).append(row)
+    print("category           n  chamfer   corr  entropy  deform  spread  error")
+    named = {CATEGORIES[c]: r for c, r in rows.items()} | dict(sorted(sides.items()))
+    for name, r in named.items():
         if not r:
             continue
         m = np.mean(np.array(r), axis=0)
-        print(f"{CATEGORIES[c]:<8} {len(r):4d}  {m[0]:.5f}  {m[1]:.3f}  {m[2]:7.2f}  {m[3]:.4f}"
+        print(f"{name:<15} {len(r):4d}  {m[0]:.5f}  {m[1]:.3f}  {m[2]:7.2f}  {m[3]:.4f}"
               f"  {m[4]:6.2f}  {m[5]:.3f}")
 
 
