@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from spdpose.align import _Scorer, ransac_umeyama, umeyama, umeyama_batch
+from spdpose.align import _count_rows, _Scorer, ransac_umeyama, umeyama, umeyama_batch
 from spdpose.rotations import rotation_angle_deg
 
 from .scenes import rotation_xyz
@@ -138,3 +138,11 @@ def test_refit_from_feature_moments_equals_umeyama_of_the_subset(mirror):
     ref = umeyama(src[mask], tgt[mask])
     np.testing.assert_allclose(fit.matrix, ref.matrix, atol=1e-12)
     assert np.linalg.det(fit.rotation) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("n", [907, 70_000])
+def test_inlier_counts_match_boolean_sums_on_both_paths(n):
+    # Byte sums in uint16 below 65536 points, plain sums above (where uint16 would wrap).
+    mask = np.random.default_rng(n).random((5, n)) < 0.97
+    mask[0] = True
+    np.testing.assert_array_equal(_count_rows(mask), mask.sum(axis=1))
