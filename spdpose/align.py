@@ -94,6 +94,22 @@ def umeyama_batch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, .
     ct = tgt - mu_t[:, None, :]
     k = src.shape[1]
     cov = np.ascontiguousarray(np.swapaxes(ct, 1, 2)) @ cs / k
+    var_s = (cs**2).sum(axis=(1, 2)) / k
+    return _similarity_from_moments(cov, var_s, mu_s, mu_t)
+
+
+def _similarity_from_moments(cov: np.ndarray, var_s: np.ndarray, mu_s: np.ndarray,
+                             mu_t: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Umeyama's similarity from a batch's moments.
+
+    Args:
+        cov: (B, 3, 3) cross-covariance, target i by source j.
+        var_s: (B,) source variance (mean squared distance from the source mean).
+        mu_s, mu_t: (B, 3) source and target means.
+
+    Returns:
+        scale (B,), rotation (B, 3, 3), translation (B, 3); scale NaN where var_s is ~0.
+    """
     u, d, vt = np.linalg.svd(cov)
     # A reflection would fit better than any rotation: flip the weakest axis instead.
     flip = _det3(u) * _det3(vt) < 0.0
@@ -102,7 +118,6 @@ def umeyama_batch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, .
     u = u.copy()
     u[flip, :, -1] *= -1.0
     rotation = u @ vt
-    var_s = (cs**2).sum(axis=(1, 2)) / k
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(var_s > 1e-18, d.sum(axis=1) / var_s, np.nan)
     translation = mu_t - scale[:, None] * np.einsum("bij,bj->bi", rotation, mu_s)
@@ -331,15 +346,9 @@ class _Scorer:
         q_bar, p_bar = sums[9:12], sums[12:15]
         cov = sums[:9].reshape(3, 3) - np.outer(q_bar, p_bar)
         var_s = sums[16] - p_bar @ p_bar
-        u, d, vt = np.linalg.svd(cov)
-        rotation = u @ vt
-        if np.linalg.det(rotation) < 0.0:  # det(u) det(vt): a reflection; flip the weakest axis
-            d[-1] = -d[-1]
-            u[:, -1] = -u[:, -1]
-            rotation = u @ vt
-        scale = float(d.sum() / var_s) if var_s > 1e-18 else float("nan")
-        translation = (self.mu_t + q_bar) - scale * rotation @ (self.mu_s + p_bar)
-        return Similarity(scale, rotation, translation)
+        scale, rotation, translation = _similarity_from_moments(
+            cov[None], np.array([var_s]), (self.mu_s + p_bar)[None], (self.mu_t + q_bar)[None])
+        return Similarity(float(scale[0]), rotation[0], translation[0])
 
     def inliers(self, scale, rotation, translation, threshold) -> np.ndarray:
         """(H, N) bool, as :func:`_inliers`."""
