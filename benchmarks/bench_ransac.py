@@ -79,12 +79,16 @@ def _svd_fit(both):
 def _load_align(path: Path):
     """``ransac_umeyama`` of another copy of spdpose/align.py (a module of its own)."""
     spec = importlib.util.spec_from_file_location("align_compare", path)
-    if spec is None or spec.loader is None:
-        raise SystemExit(f"{path}: not a Python file")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["align_compare"] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module.ransac_umeyama
+    try:
+        if spec is None or spec.loader is None:
+            raise ImportError("not a Python file")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["align_compare"] = module  # dataclasses look their module up there
+        spec.loader.exec_module(module)
+        return module.ransac_umeyama
+    except Exception as exc:  # any failure to load it is the file's problem
+        print(f"error: --compare {path}: {type(exc).__name__}: {exc}"[:200], file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def model_correspondences(frames: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -163,6 +167,8 @@ def main() -> None:  # noqa: D103
     }
     other = None
     if args.compare is not None:
+        if not args.compare.is_file():
+            parser.error(f"--compare {args.compare}: no such file")
         other = _load_align(args.compare)
         variants["compare"] = other
     out = {"points": args.points, "repeats": args.repeats, "compare": str(args.compare or ""),
