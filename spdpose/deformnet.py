@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spdpose.blas_threads import SerialBlas
 from spdpose.errors import InputError
 from spdpose.onnx_session import open_model
 
@@ -101,6 +102,7 @@ class DeformNetSession:
     def __init__(self, path: str | Path, threads: int = 0, *, device: str = "cpu"):
         opened = open_model(path, KIND, "a DeformNet model", threads=threads, device=device)
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
+        self._serial_blas = SerialBlas()
         meta = opened.metadata
         missing = [k for k in REQUIRED_METADATA if k not in meta]
         if missing:
@@ -153,14 +155,17 @@ class DeformNetSession:
             cat_id: (B,) int64 indices into ``categories``.
         """
         prior = self.priors[cat_id]
-        assign, deltas = self._session.run(
-            list(OUTPUT_NAMES),
-            {"points": np.ascontiguousarray(points, np.float32),
-             "img": np.ascontiguousarray(img, np.float32),
-             "choose": np.ascontiguousarray(choose, np.int64),
-             "cat_id": np.ascontiguousarray(cat_id, np.int64),
-             "prior": prior},
-        )
-        shape = prior + deltas
-        nocs = np.matmul(softmax(np.asarray(assign, np.float32), axis=2), shape)
+        # One BLAS thread for the product below: idle OpenBLAS workers would spin on the cores
+        # that the next network run needs (spdpose.blas_threads).
+        with self._serial_blas():
+            assign, deltas = self._session.run(
+                list(OUTPUT_NAMES),
+                {"points": np.ascontiguousarray(points, np.float32),
+                 "img": np.ascontiguousarray(img, np.float32),
+                 "choose": np.ascontiguousarray(choose, np.int64),
+                 "cat_id": np.ascontiguousarray(cat_id, np.int64),
+                 "prior": prior},
+            )
+            shape = prior + deltas
+            nocs = np.matmul(softmax(np.asarray(assign, np.float32), axis=2), shape)
         return DeformOutput(nocs=nocs, shape=shape)

@@ -93,6 +93,17 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
     Returns:
         The frame's result and its rendered files.
     """
+    # The whole frame, segmenter included, with one BLAS thread (spdpose.blas_threads).
+    with predictor.serial_blas():
+        return _predict_files(predictor, files, intrinsics, intrinsics_source, depth_scale, seed,
+                              options, timings, segmenter, score_threshold, max_objects)
+
+
+def _predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsics,
+                   intrinsics_source: str, depth_scale: float, seed: int,
+                   options: OutputOptions | None, timings: bool, segmenter: Segmenter | None,
+                   score_threshold: float | None, max_objects: int | None
+                   ) -> tuple[FrameResult, dict[str, bytes]]:
     t0 = time.perf_counter()
     use_segmenter = files.uses_segmenter(segmenter is not None)
     if not use_segmenter:

@@ -15,6 +15,7 @@ import numpy as np
 
 from spdpose import __version__
 from spdpose.align import ransac_umeyama
+from spdpose.blas_threads import SerialBlas
 from spdpose.camera import Intrinsics, backproject
 from spdpose.categories import class_id
 from spdpose.deformnet import DeformNetSession
@@ -108,6 +109,9 @@ class Predictor:
             self.session = DeformNetSession(model, threads=threads, device=device)
         self.max_window = int(max_window)
         self._software = _software()
+        #: ``with predictor.serial_blas():`` keeps numpy's BLAS on one thread (see
+        #: spdpose.blas_threads); predict() and spdpose.jobs.predict_files() use it.
+        self.serial_blas = SerialBlas()
 
     def _document(self, frame: Frame, seed: int, model: dict, inputs: dict) -> FrameResult:
         paths = {"rgb": str(frame.rgb_path) if frame.rgb_path else "",
@@ -135,6 +139,11 @@ class Predictor:
         Returns:
             A :class:`FrameResult` whose objects follow the detections' order.
         """
+        with self.serial_blas():
+            return self._predict(frame, detections, seed, nocs_map, inputs)
+
+    def _predict(self, frame: Frame, detections: list[Detection], seed: int,
+                 nocs_map: np.ndarray | None, inputs: dict | None) -> FrameResult:
         rng = np.random.default_rng(seed)
         if nocs_map is not None:
             if nocs_map.shape[:2] != (frame.height, frame.width):
