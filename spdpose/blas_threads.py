@@ -3,10 +3,11 @@
 Why: after a multi-threaded product, OpenBLAS's worker threads busy-wait for a while (about
 2^28 cycles, a tenth of a second here) before they sleep. On a machine with few cores they take
 those cores from the onnxruntime session that runs next, and from the segmenter of the next
-frame. With two cores, a DeformNet run right after the ``softmax(assign) @ shape`` product took
-170 ms instead of 120 ms (official size, one instance; BENCHMARKS.md, "BLAS threads"). The
-products spdpose makes between network runs (the assignment's product, RANSAC's scoring) are
-small, so one BLAS thread costs them little and frees the cores for onnxruntime's own pool.
+frame: with two cores, a DeformNet run right after the ``softmax(assign) @ shape`` product ran
+beside a spinning worker (BENCHMARKS.md, "BLAS threads", measures what holding BLAS to one
+thread gains). The products spdpose makes between network runs (the assignment's product,
+RANSAC's scoring) are small, so one BLAS thread costs them little and frees the cores for
+onnxruntime's own pool.
 
 ``threadpoolctl`` changes the thread count of the BLAS that numpy loaded, for the duration of a
 ``with`` block, and restores it afterwards. It is process-wide while the block runs: code that

@@ -90,6 +90,28 @@ def softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
     return z
 
 
+def assignment_product(logits: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """``softmax(logits, axis=2) @ shape``, overwriting ``logits``.
+
+    Args:
+        logits: (B, n_pts, nv) float32 assignment logits; overwritten with exp(logits - max).
+        shape: (B, nv, 3) float32 reconstructed shape (prior + deltas).
+
+    Returns:
+        (B, n_pts, 3) float32 NOCS coordinates.
+
+    The row sums come out of the same product, as a fourth column of ones, and the division is
+    done on the (B, n_pts, 3) result instead of the (B, n_pts, nv) matrix: two passes over the
+    largest array of the network fewer than softmax-then-product, and no new array of its size
+    (the same values within float32 rounding).
+    """
+    np.subtract(logits, logits.max(axis=2, keepdims=True), out=logits)
+    np.exp(logits, out=logits)
+    ones = np.ones(shape.shape[:2] + (1,), dtype=np.float32)
+    sums = np.matmul(logits, np.concatenate([shape.astype(np.float32, copy=False), ones], axis=2))
+    return sums[..., :3] / sums[..., 3:]
+
+
 class DeformNetSession:
     """One loaded DeformNet ONNX file.
 
@@ -167,5 +189,5 @@ class DeformNetSession:
                  "prior": prior},
             )
             shape = prior + deltas
-            nocs = np.matmul(softmax(np.asarray(assign, np.float32), axis=2), shape)
+            nocs = assignment_product(np.array(assign, np.float32, copy=False), shape)
         return DeformOutput(nocs=nocs, shape=shape)

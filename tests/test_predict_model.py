@@ -132,3 +132,21 @@ def test_wrong_models_are_refused(tmp_path, change, message):
     path = build_tiny_deformnet(tmp_path / "m.onnx", **change)
     with pytest.raises(InputError, match=message):
         DeformNetSession(path)
+
+
+def test_assignment_product_equals_softmax_then_product():
+    """The fused product equals softmax(A) @ M computed step by step in float64, also for
+    logits far outside exp's float32 range (the row maximum is subtracted first)."""
+    from spdpose.deformnet import assignment_product
+
+    rng = np.random.default_rng(4)
+    for scale in (1.0, 40.0, 500.0):
+        logits = (rng.normal(0, scale, (3, 50, 70))).astype(np.float32)
+        shape = rng.uniform(-0.4, 0.4, (3, 70, 3)).astype(np.float32)
+        z = logits.astype(np.float64)
+        p = np.exp(z - z.max(axis=2, keepdims=True))
+        expected = (p / p.sum(axis=2, keepdims=True)) @ shape.astype(np.float64)
+        got = assignment_product(logits.copy(), shape)
+        assert got.dtype == np.float32 and got.shape == (3, 50, 3)
+        assert np.isfinite(got).all()
+        np.testing.assert_allclose(got, expected, atol=2e-6)
