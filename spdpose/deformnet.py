@@ -189,5 +189,5 @@ class DeformNetSession:
                  "prior": prior},
             )
             shape = prior + deltas
-            nocs = assignment_product(np.array(assign, np.float32, copy=False), shape)
+            nocs = assignment_product(np.asarray(assign, np.float32), shape)
         return DeformOutput(nocs=nocs, shape=shape)
