@@ -8,9 +8,9 @@ Each variant is one ``onnxruntime.InferenceSession`` of the same file, timed on 
 inputs (``spdpose.train.export.random_inputs``), variants interleaved in rounds so that all see
 the same load: graph optimisation level, intra-op threads, spinning of idle threads, the memory
 pattern planner and the CPU arena. Prints JSON on stdout: median ms per instance of each variant
-and, per variant, the time of a numpy step run right after the network (the softmax and
-``A @ M`` that ``DeformNetSession.run`` does, then a small matrix product like RANSAC's), to show
-whether spinning onnxruntime threads slow the numpy work that follows.
+and, per variant, the time of a numpy step run right after the network (the assignment product
+that ``DeformNetSession.run`` does, then a small matrix product like RANSAC's, on one BLAS thread
+as in spdpose), to show whether spinning onnxruntime threads slow the numpy work that follows.
 """
 
 from __future__ import annotations
@@ -53,7 +53,8 @@ def main() -> None:  # noqa: D103
                         help="intra-op threads of every variant but the thread-count one (0: all "
                         "cores, onnxruntime's default)")
     args = parser.parse_args()
-    from spdpose.deformnet import DeformNetSession, softmax
+    from spdpose.blas_threads import SerialBlas
+    from spdpose.deformnet import DeformNetSession, assignment_product
     from spdpose.train.export import random_inputs
 
     info = DeformNetSession(args.model, threads=1)
@@ -76,18 +77,19 @@ def main() -> None:  # noqa: D103
     after: dict[str, list[float]] = {k: [] for k in variants}
     for s in sessions.values():
         s.run(None, feed)
-    for _ in range(args.rounds):
-        for k, s in sessions.items():
-            for _ in range(args.runs):
-                t = time.perf_counter()
-                assign, deltas = s.run(["assign_mat", "deltas"], feed)
-                t1 = time.perf_counter()
-                np.matmul(softmax(assign, axis=2), prior + deltas)
-                for _ in range(10):
-                    small[0] @ small[1]
-                t2 = time.perf_counter()
-                net[k].append(1e3 * (t1 - t) / args.batch)
-                after[k].append(1e3 * (t2 - t1))
+    with SerialBlas()():  # as DeformNetSession.run and predict hold numpy's BLAS
+        for _ in range(args.rounds):
+            for k, s in sessions.items():
+                for _ in range(args.runs):
+                    t = time.perf_counter()
+                    assign, deltas = s.run(["assign_mat", "deltas"], feed)
+                    t1 = time.perf_counter()
+                    assignment_product(assign, prior + deltas)
+                    for _ in range(10):
+                        small[0] @ small[1]
+                    t2 = time.perf_counter()
+                    net[k].append(1e3 * (t1 - t) / args.batch)
+                    after[k].append(1e3 * (t2 - t1))
     out = {"model": args.model.name, "batch": args.batch, "cores": cores,
            "load": os.getloadavg(), "variants": []}
     for k in variants:

@@ -82,14 +82,6 @@ class DeformOutput:
     shape: np.ndarray
 
 
-def softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Numerically stable softmax, float32."""
-    z = x - x.max(axis=axis, keepdims=True)
-    np.exp(z, out=z)
-    z /= z.sum(axis=axis, keepdims=True)
-    return z
-
-
 def assignment_product(logits: np.ndarray, shape: np.ndarray) -> np.ndarray:
     """``softmax(logits, axis=2) @ shape``, overwriting ``logits``.
 

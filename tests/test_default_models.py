@@ -106,7 +106,6 @@ def test_bundled_deformnet_is_the_committed_checkpoint():
     """The bundled ONNX file computes what the committed training checkpoint computes in
     PyTorch (an independent forward pass), so training can go on from that checkpoint."""
     torch = _torch_or_skip()
-    from spdpose.deformnet import softmax
     from spdpose.train.export import random_inputs
     from spdpose.train.network import DeformNet, DeformNetConfig
 
@@ -123,7 +122,7 @@ def test_bundled_deformnet_is_the_committed_checkpoint():
         assign, deltas = net(*(torch.from_numpy(a) for a in (points, img, choose, cat_id, prior)))
     out = session.run(points, img, choose, cat_id)
     shape = prior + deltas.numpy()
-    nocs = softmax(assign.numpy(), axis=2) @ shape
+    nocs = torch.softmax(assign, dim=2).numpy() @ shape
     assert np.abs(out.shape - shape).max() < 1e-4
     assert np.abs(out.nocs - nocs).max() < 1e-4
 
