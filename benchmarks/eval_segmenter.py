@@ -11,6 +11,18 @@ on:
 
     spdpose synth scenes valid --frames 100 --seed 98 --model-points 1024
     python benchmarks/eval_segmenter.py valid MODEL --thresholds 0.1,0.2,0.3,0.4,0.5,0.6 --set-default
+
+``--outcomes`` (RGB-D segmenters only) says instead what became of each ground-truth instance,
+per category, at the network's resolution and at the file's default threshold (or the single
+``--thresholds`` value given), in the first of these that applies:
+
+- ``background``: fewer than half of its pixels are foreground (the network sees background);
+- ``no core``: fewer than a fifth of its pixels are instance cores (predicted boundary or depth
+  discontinuities ate it, so it cannot become an instance of its own);
+- then against the found instance (any score) of best mask IoU: ``found`` (IoU >= 0.5, right
+  category, score at or above the threshold), ``low score`` (the same below it), ``wrong
+  category`` (IoU >= 0.5; the categories it was given are counted), ``merged`` (that instance
+  covers at least half of it: joined with a neighbour), else ``split`` (into fragments).
 """
 
 from __future__ import annotations
@@ -18,12 +30,17 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+from collections import Counter
 from pathlib import Path
+
+import cv2
+import numpy as np
 
 from spdpose.categories import CATEGORIES
 from spdpose.images import read_depth, read_rgb
 from spdpose.nocs_files import read_instance_mask, read_meta
 from spdpose.outputs import umask_mode
+from spdpose.rgbd_segmenter import RgbdSegmenter, depth_edges, instances_from_logits
 from spdpose.segment import SCORE_THRESHOLD_KEY, open_segmenter
 
 THRESHOLDS = (0.1, 0.3, 0.5)
@@ -64,6 +81,100 @@ def match_counts(folder: Path, model: Path, thresholds: tuple[float, ...], frame
     return tp, n_pred, n_gt
 
 
+OUTCOMES = ("found", "low score", "wrong category", "merged", "split", "no core", "background")
+
+
+def instance_outcome(truth: np.ndarray, category: str, foreground: np.ndarray,
+                     cores: np.ndarray, found: list[tuple[str, float, np.ndarray]],
+                     threshold: float) -> tuple[str, str | None]:
+    """What became of one ground-truth instance (the rules of the module docstring).
+
+    Args:
+        truth: (h, w) bool, the instance at the network's resolution.
+        category: its category.
+        foreground, cores: (h, w) bool maps of the segmenter.
+        found: (category, score, (h, w) bool mask) of every instance the segmenter formed.
+        threshold: the score threshold of a detection.
+
+    Returns:
+        The outcome and, for ``wrong category``, the category given.
+    """
+    area = np.count_nonzero(truth)
+    if np.count_nonzero(foreground & truth) < 0.5 * area:
+        return "background", None
+    if np.count_nonzero(cores & truth) < 0.2 * area:
+        return "no core", None
+    best_iou, best = 0.0, None
+    for item in found:
+        inter = np.count_nonzero(truth & item[2])
+        iou = inter / max(np.count_nonzero(truth | item[2]), 1)
+        if iou > best_iou:
+            best_iou, best = iou, (item, inter)
+    if best is not None and best_iou >= 0.5:
+        (cat, score, _), _ = best
+        if cat != category:
+            return "wrong category", cat
+        return ("found" if score >= threshold else "low score"), None
+    if best is not None and best[1] >= 0.5 * area:
+        return "merged", None
+    return "split", None
+
+
+def outcome_counts(folder: Path, model: Path, threshold: float | None, frames: int
+                   ) -> tuple[dict[str, Counter], Counter, float]:
+    """Outcome counts per category, (true, given) category counts of ``wrong category``, and
+    the threshold used."""
+    seg = open_segmenter(model, threads=1)
+    if not isinstance(seg, RgbdSegmenter):
+        raise SystemExit(f"{model}: --outcomes needs an RGB-D segmenter (spdpose.kind "
+                         f"segmenter-rgbd)")
+    threshold = seg.default_score_threshold if threshold is None else threshold
+    counts = {c: Counter() for c in CATEGORIES}
+    confusion: Counter = Counter()
+    for rgb_path in sorted(folder.glob("*_color.png"))[:frames]:
+        stem = rgb_path.name[: -len("_color.png")]
+        rgb = read_rgb(rgb_path)
+        depth = read_depth(folder / f"{stem}_depth.png").metres
+        ids = read_instance_mask(folder / f"{stem}_mask.png")
+        out = seg.maps(rgb, depth)
+        h, w = out.small_depth_m.shape
+        ids_small = cv2.resize(ids.astype(np.uint16), (w, h), interpolation=cv2.INTER_NEAREST)
+        z = out.class_logits - out.class_logits.max(axis=0, keepdims=True)
+        foreground = np.exp(z[0]) / np.exp(z).sum(axis=0) < 0.5
+        cores = foreground & (out.boundary_logits <= 0.0) & ~depth_edges(out.small_depth_m)
+        found = [(seg.categories[c], score, m) for c, score, m in
+                 instances_from_logits(out.class_logits, out.boundary_logits,
+                                       out.small_depth_m, min_area=seg.min_area)]
+        for e in read_meta(folder / f"{stem}_meta.txt"):
+            truth = ids_small == e.instance_id
+            if not 1 <= e.class_id <= len(CATEGORIES) or not truth.any():
+                continue
+            category = CATEGORIES[e.class_id - 1]
+            outcome, given = instance_outcome(truth, category, foreground, cores, found,
+                                              threshold)
+            counts[category][outcome] += 1
+            if given is not None:
+                confusion[category, given] += 1
+    return counts, confusion, threshold
+
+
+def print_outcomes(counts: dict[str, Counter], confusion: Counter, threshold: float) -> None:
+    """The outcome table (Markdown) and the wrong categories given."""
+    print(f"outcomes at threshold {threshold:g} (instances at the network's resolution)\n")
+    print("| category | instances | " + " | ".join(OUTCOMES) + " |")
+    print("|---" * (len(OUTCOMES) + 2) + "|")
+    total: Counter = Counter()
+    for category, c in counts.items():
+        total.update(c)
+        print(f"| {category} | {sum(c.values())} | "
+              + " | ".join(str(c[o]) for o in OUTCOMES) + " |")
+    print(f"| all | {sum(total.values())} | " + " | ".join(str(total[o]) for o in OUTCOMES)
+          + " |")
+    if confusion:
+        print("\nwrong category given: " + ", ".join(
+            f"{true} as {given} {n}" for (true, given), n in confusion.most_common()))
+
+
 def write_default_threshold(model: Path, threshold: float) -> None:
     """Set ``spdpose.score_threshold`` in an ONNX file's metadata (replaced atomically)."""
     import onnx
@@ -89,14 +200,30 @@ def main() -> None:  # noqa: D103
     ap.add_argument("folder", type=Path)
     ap.add_argument("model", type=Path)
     ap.add_argument("--frames", type=int, default=200)
-    ap.add_argument("--thresholds", default=",".join(str(t) for t in THRESHOLDS),
-                    help="comma-separated score thresholds")
+    ap.add_argument("--thresholds", default=None,
+                    help="comma-separated score thresholds (default "
+                    + ",".join(str(t) for t in THRESHOLDS) + "; with --outcomes one value, "
+                    "default the file's own)")
     ap.add_argument("--set-default", action="store_true",
                     help="write the threshold of best F1 into the model's metadata")
+    ap.add_argument("--outcomes", action="store_true",
+                    help="what became of each ground-truth instance, per category")
     args = ap.parse_args()
-    thresholds = tuple(sorted(float(t) for t in args.thresholds.split(",")))
+    given = args.thresholds
+    try:
+        thresholds = tuple(sorted(float(t) for t in given.split(","))) if given else THRESHOLDS
+    except ValueError:
+        ap.error(f"--thresholds must be numbers, got {given}")
     if not all(0.0 <= t <= 1.0 for t in thresholds):
-        ap.error(f"--thresholds must lie in [0, 1], got {args.thresholds}")
+        ap.error(f"--thresholds must lie in [0, 1], got {given}")
+    if args.outcomes:
+        if args.set_default:
+            ap.error("--outcomes and --set-default do not go together")
+        if given and len(thresholds) != 1:
+            ap.error("--outcomes takes one --thresholds value")
+        print_outcomes(*outcome_counts(args.folder, args.model,
+                                       thresholds[0] if given else None, args.frames))
+        return
     tp, n_pred, n_gt = match_counts(args.folder, args.model, thresholds, args.frames)
     f1 = {}
     for t in thresholds:

@@ -62,6 +62,21 @@ class RgbdInputSpec:
         return max(1, round(height * self.input_scale)), max(1, round(width * self.input_scale))
 
 
+@dataclass(frozen=True)
+class RgbdMaps:
+    """The segmenter network's outputs for one frame, at its resolution (h, w), unpadded.
+
+    Attributes:
+        class_logits: (1 + n_cat, h, w) float32: background, then the model's categories.
+        boundary_logits: (h, w) float32, instance-boundary logit per pixel.
+        small_depth_m: (h, w) float32, the frame's depth resized to (h, w), metres.
+    """
+
+    class_logits: np.ndarray
+    boundary_logits: np.ndarray
+    small_depth_m: np.ndarray
+
+
 def depth_edges(depth_m: np.ndarray, relative: float = 0.03, absolute_m: float = 0.015
                 ) -> np.ndarray:
     """Pixels on a depth discontinuity: a 4-neighbour differs by more than
@@ -226,6 +241,19 @@ class RgbdSegmenter:
         return {"kind": KIND, "name": self.name, "path": str(self.path), "sha256": self.sha256,
                 "categories": list(self.categories)}
 
+    def maps(self, rgb: np.ndarray, depth_m: np.ndarray) -> RgbdMaps:
+        """The network's per-pixel outputs for one frame, at its resolution, without padding.
+
+        Args:
+            rgb: (H, W, 3) uint8 RGB.
+            depth_m: (H, W) float metres (0 = missing).
+        """
+        small_rgb, small_d = resize_frame(rgb, depth_m, self.spec)
+        x = encode_input(small_rgb, small_d, self.spec)[None]
+        class_logits, boundary = self._session.run(list(OUTPUT_NAMES), {INPUT_NAME: x})
+        h, w = small_d.shape
+        return RgbdMaps(class_logits[0, :, :h, :w], boundary[0, 0, :h, :w], small_d)
+
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
                score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
                ) -> list[Detection]:
@@ -238,12 +266,9 @@ class RgbdSegmenter:
         if depth_m is None:
             raise InputError(self.path, "this segmenter needs the depth image")
         height, width = depth_m.shape
-        small_rgb, small_d = resize_frame(rgb, depth_m, self.spec)
-        x = encode_input(small_rgb, small_d, self.spec)[None]
-        class_logits, boundary = self._session.run(list(OUTPUT_NAMES), {INPUT_NAME: x})
-        h, w = small_d.shape
-        found = instances_from_logits(class_logits[0, :, :h, :w], boundary[0, 0, :h, :w],
-                                      small_d, min_area=self.min_area)
+        out = self.maps(rgb, depth_m)
+        found = instances_from_logits(out.class_logits, out.boundary_logits, out.small_depth_m,
+                                      min_area=self.min_area)
         dets: list[Detection] = []
         for k, (cat, score, small_mask) in enumerate(found, start=1):
             if score < score_threshold:
