@@ -54,8 +54,13 @@ def test_predict_with_no_model_flags_uses_both(tmp_path):
     jsonschema.validate(doc, schema)
     assert doc["model"]["name"] == "deformnet_lite"
     assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
-    # the bundled segmenter's own threshold (chosen on seed-98 frames, models/README.md)
-    assert doc["inputs"]["segmenter"]["score_threshold"] == 0.4
+    # the bundled segmenter's own threshold (chosen on seed-98 frames, models/README.md), read
+    # here straight from the file's metadata
+    import onnxruntime as ort
+
+    meta = ort.InferenceSession(str(default_segmenter()), providers=["CPUExecutionProvider"]
+                                ).get_modelmeta().custom_metadata_map
+    assert doc["inputs"]["segmenter"]["score_threshold"] == float(meta["spdpose.score_threshold"])
     # the frame's ground truth holds a bottle, a can and three mugs: every detection lies on a
     # labelled object of its category (centre within 5 cm), at least four distinct ones
     label = json.loads((FRAME / "0007_label.json").read_text())
