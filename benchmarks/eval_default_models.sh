@@ -5,7 +5,7 @@
 #   benchmarks/eval_default_models.sh OUT_DIR [HELDOUT_DIR]
 #
 # MODEL and SEGMENTER (environment) replace the bundled files. HELDOUT_DIR defaults to OUT_DIR/heldout, made with a seed the training never saw (99; the
-# bundled models were trained on seed 11). Writes, under OUT_DIR:
+# bundled models were trained on seeds 11 and 12). Writes, under OUT_DIR:
 #   gt_masks/              predictions with the ground-truth masks (PLY in the NOCS frame)
 #   seg_<thr>/             predictions with the bundled segmenter at --score-threshold <thr> (0.5, 0.4)
 #   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU
@@ -30,7 +30,7 @@ echo "start $(date -u +%H:%M:%S) load $(cut -d' ' -f1-3 /proc/loadavg)"
 score gt_masks
 "$bin/python" benchmarks/eval_reconstruction.py "$out/gt_masks" "$data" --model "$model" \
   --json "$out/chamfer.json"
-for thr in 0.5 0.4; do  # 0.4: the bundled segmenter's default
+for thr in 0.5 0.4; do  # 0.5: the bundled segmenter's default (and the reference's), 0.4: its previous one
   "$bin/spdpose" batch "$data" -o "$out/seg_$thr" -m "$model" --segmenter "$seg" \
     --score-threshold "$thr" --no-ply -q
   score "seg_$thr"
