@@ -37,10 +37,11 @@ import cv2
 import numpy as np
 
 from spdpose.categories import CATEGORIES
+from spdpose.errors import InputError
 from spdpose.images import read_depth, read_rgb
 from spdpose.nocs_files import read_instance_mask, read_meta
 from spdpose.outputs import umask_mode
-from spdpose.rgbd_segmenter import RgbdSegmenter, depth_edges, instances_from_logits
+from spdpose.rgbd_segmenter import RgbdSegmenter, foreground_cores, instances_from_logits
 from spdpose.segment import SCORE_THRESHOLD_KEY, open_segmenter
 
 THRESHOLDS = (0.1, 0.3, 0.5)
@@ -126,8 +127,8 @@ def outcome_counts(folder: Path, model: Path, threshold: float | None, frames: i
     the threshold used."""
     seg = open_segmenter(model, threads=1)
     if not isinstance(seg, RgbdSegmenter):
-        raise SystemExit(f"{model}: --outcomes needs an RGB-D segmenter (spdpose.kind "
-                         f"segmenter-rgbd)")
+        raise InputError(model, "--outcomes needs an RGB-D segmenter (spdpose.kind "
+                         "segmenter-rgbd)")
     threshold = seg.default_score_threshold if threshold is None else threshold
     counts = {c: Counter() for c in CATEGORIES}
     confusion: Counter = Counter()
@@ -139,9 +140,8 @@ def outcome_counts(folder: Path, model: Path, threshold: float | None, frames: i
         out = seg.maps(rgb, depth)
         h, w = out.small_depth_m.shape
         ids_small = cv2.resize(ids.astype(np.uint16), (w, h), interpolation=cv2.INTER_NEAREST)
-        z = out.class_logits - out.class_logits.max(axis=0, keepdims=True)
-        foreground = np.exp(z[0]) / np.exp(z).sum(axis=0) < 0.5
-        cores = foreground & (out.boundary_logits <= 0.0) & ~depth_edges(out.small_depth_m)
+        _, foreground, cores = foreground_cores(out.class_logits, out.boundary_logits,
+                                                out.small_depth_m)
         found = [(seg.categories[c], score, m) for c, score, m in
                  instances_from_logits(out.class_logits, out.boundary_logits,
                                        out.small_depth_m, min_area=seg.min_area)]
@@ -221,10 +221,14 @@ def main() -> None:  # noqa: D103
             ap.error("--outcomes and --set-default do not go together")
         if given and len(thresholds) != 1:
             ap.error("--outcomes takes one --thresholds value")
-        print_outcomes(*outcome_counts(args.folder, args.model,
-                                       thresholds[0] if given else None, args.frames))
-        return
-    tp, n_pred, n_gt = match_counts(args.folder, args.model, thresholds, args.frames)
+    try:
+        if args.outcomes:
+            print_outcomes(*outcome_counts(args.folder, args.model,
+                                           thresholds[0] if given else None, args.frames))
+            return
+        tp, n_pred, n_gt = match_counts(args.folder, args.model, thresholds, args.frames)
+    except InputError as e:  # a bad model or frame file: one line, as the CLI gives it
+        ap.exit(2, f"eval_segmenter.py: {e}\n")
     f1 = {}
     for t in thresholds:
         recall, precision = tp[t] / max(n_gt, 1), tp[t] / max(n_pred[t], 1)

@@ -149,6 +149,26 @@ def encode_input(small_rgb: np.ndarray, small_depth_m: np.ndarray, spec: RgbdInp
     return out
 
 
+def foreground_cores(class_logits: np.ndarray, boundary_logits: np.ndarray,
+                     small_depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The per-pixel maps instances are cut from (the rules of :func:`instances_from_logits`).
+
+    Args:
+        class_logits: (1 + n_cat, h, w); boundary_logits: (h, w); small_depth_m: (h, w) metres.
+
+    Returns:
+        class probabilities (1 + n_cat, h, w) float32; foreground (h, w) bool (background
+        probability below one half); cores (h, w) bool (foreground, not predicted boundary, not
+        on a depth discontinuity).
+    """
+    z = class_logits - class_logits.max(axis=0, keepdims=True)
+    prob = np.exp(z)
+    prob /= prob.sum(axis=0, keepdims=True)
+    fg = prob[0] < 0.5
+    cores = fg & (boundary_logits <= 0.0) & ~depth_edges(small_depth_m)
+    return prob, fg, cores
+
+
 def instances_from_logits(class_logits: np.ndarray, boundary_logits: np.ndarray,
                           small_depth_m: np.ndarray, *, min_area: int = 20, grow: int = 4
                           ) -> list[tuple[int, float, np.ndarray]]:
@@ -169,11 +189,7 @@ def instances_from_logits(class_logits: np.ndarray, boundary_logits: np.ndarray,
     Returns:
         (category index, score, (h, w) bool mask) per instance, best score first.
     """
-    z = class_logits - class_logits.max(axis=0, keepdims=True)
-    prob = np.exp(z)
-    prob /= prob.sum(axis=0, keepdims=True)
-    fg = prob[0] < 0.5
-    cores = fg & (boundary_logits <= 0.0) & ~depth_edges(small_depth_m)
+    prob, fg, cores = foreground_cores(class_logits, boundary_logits, small_depth_m)
     n, comp, stats, _ = cv2.connectedComponentsWithStats(cores.astype(np.uint8), connectivity=4)
     small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area)
     comp[np.isin(comp, small)] = 0
