@@ -8,7 +8,7 @@
 # bundled models were trained on seeds 11 and 12). Writes, under OUT_DIR:
 #   gt_masks/              predictions with the ground-truth masks (PLY in the NOCS frame)
 #   seg_<thr>/             predictions with the bundled segmenter at --score-threshold <thr> (0.5, 0.4)
-#   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU
+#   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU (fixed: with --errors)
 #   chamfer.json           reconstruction and prior Chamfer distances (the paper's Table 3)
 set -euo pipefail
 out=${1:?OUT_DIR}; data=${2:-$out/heldout}
@@ -20,9 +20,8 @@ mkdir -p "$out"
 [ -d "$data" ] || "$bin/spdpose" synth scenes "$data" --frames 200 --seed 99 --model-points 1024 -q
 
 score() {  # score RUN: evaluate OUT/RUN with both IoU routines
-  for iou in fixed legacy; do
-    "$bin/spdpose" evaluate "$out/$1" "$data" --iou "$iou" --json "$out/$1_$iou.json" -q
-  done
+  "$bin/spdpose" evaluate "$out/$1" "$data" --iou fixed --errors --json "$out/$1_fixed.json" -q
+  "$bin/spdpose" evaluate "$out/$1" "$data" --iou legacy --json "$out/$1_legacy.json" -q
 }
 
 echo "start $(date -u +%H:%M:%S) load $(cut -d' ' -f1-3 /proc/loadavg)"
@@ -49,4 +48,14 @@ for f in sorted(out.glob("*_fixed.json")) + sorted(out.glob("*_legacy.json")):
     m = doc["mAP"]
     print(f"| {run} | {iou} | " + " | ".join(f"{m[k]:.1f}" if m.get(k) is not None else "-" for k in keys)
           + " |")
+cols = ["matched", "iou", "degrees", "shift_cm", "size_ratio", "scale_ratio", "extent_ratio",
+        "volume_off_2x_percent"]
+print("\nmedian errors of the pairs matched at IoU > 0.1 (fixed IoU)")
+print("| run | category | GT | " + " | ".join(cols) + " |")
+print("|---|---|---|" + "---|" * len(cols))
+for f in sorted(out.glob("*_fixed.json")):
+    for cat, row in json.loads(f.read_text()).get("errors", {}).items():
+        cells = ["-" if row[c] is None else (str(row[c]) if c == "matched" else f"{row[c]:.2f}")
+                 for c in cols]
+        print(f"| {f.stem[:-6]} | {cat} | {row['n_gt']} | " + " | ".join(cells) + " |")
 EOF

@@ -40,13 +40,23 @@ def register(app: typer.Typer) -> None:
             None, "--plot", help="Write the AP curves (IoU, rotation, translation) as a PNG."),
         accuracy: bool = typer.Option(
             False, "--accuracy", help="Also print the accuracy table (matched / predictions)."),
+        errors: bool = typer.Option(
+            False, "--errors", help="Also report, per category, the median IoU, rotation, "
+            "translation and size errors of the pairs the pose metrics score (matched at IoU > "
+            "0.1), the size split into scale and extents; in the JSON as 'errors'."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No table or logs on stderr."),
     ) -> None:
         """Score predictions with the NOCS metrics: 3D IoU and pose AP per category and mAP."""
-        from spdpose.evaluation import IOU_MODES
+        from spdpose.evaluation import IOU_MODES, evaluate_with_errors
         from spdpose.evaluation import evaluate as run_evaluation
+        from spdpose.evaluation.errors import summarize
         from spdpose.evaluation.readers import load_inputs
-        from spdpose.evaluation.report import print_table, result_document, write_plot
+        from spdpose.evaluation.report import (
+            print_errors,
+            print_table,
+            result_document,
+            write_plot,
+        )
 
         console = stderr_console(quiet)
         with user_errors(console):
@@ -58,9 +68,17 @@ def register(app: typer.Typer) -> None:
             inputs = load_inputs(pred, gt)
             _show_missing(console, "have predictions but no ground truth", inputs.only_predictions)
             _show_missing(console, "have ground truth but no predictions", inputs.only_ground_truth)
-            result = run_evaluation(inputs.frames, iou)
+            if errors:
+                result, pairs = evaluate_with_errors(inputs.frames, iou)
+                summary = summarize(pairs)
+            else:
+                result, summary = run_evaluation(inputs.frames, iou), None
             print_table(console, result, accuracy)
+            if summary is not None:
+                print_errors(console, summary, iou, result.thresholds.pose_iou)
             doc = result_document(result, inputs)
+            if summary is not None:
+                doc["errors"] = summary
             text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
             if json_out == "-":
                 sys.stdout.write(text)

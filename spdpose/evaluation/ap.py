@@ -99,6 +99,19 @@ def match_iou(crit: PairCriteria, thresholds: Thresholds) -> tuple[np.ndarray, n
         pred_matched (T, Np) and gt_matched (T, Ng) bool, over the group-ordered prediction and
         ground-truth slots of ``crit.groups``.
     """
+    pred_matched, gt_matched, _ = match_iou_partners(crit, thresholds)
+    return pred_matched, gt_matched
+
+
+def match_iou_partners(crit: PairCriteria, thresholds: Thresholds
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`match_iou`, and which ground truth each matched prediction took.
+
+    Returns:
+        pred_matched (T, Np), gt_matched (T, Ng) bool, and partner (T, Np) int64: the
+        group-ordered ground-truth slot a prediction was matched to at each threshold, -1 where
+        it was not matched.
+    """
     gr = crit.groups
     thr = np.asarray(thresholds.iou, np.float64)
     n_t = thr.size
@@ -106,6 +119,7 @@ def match_iou(crit: PairCriteria, thresholds: Thresholds) -> tuple[np.ndarray, n
     n_gt_total = int(gr.n_gt.sum())
     pred_matched = np.zeros((n_t, n_pred_total), bool)
     gt_matched = np.zeros((n_t, n_gt_total), bool)
+    partner = np.full((n_t, n_pred_total), -1, np.int64)
     for gids in _pair_groups(crit):
         pm, gm = int(gr.n_pred[gids].max()), int(gr.n_gt[gids].max())
         b = gids.size
@@ -128,10 +142,11 @@ def match_iou(crit: PairCriteria, thresholds: Thresholds) -> tuple[np.ndarray, n
             bi, ti = np.nonzero(ok)
             taken[bi, ti, j[bi, ti]] = True
             pred_matched[ti, gr.pred_offset[gids][bi] + k] = True
+            partner[ti, gr.pred_offset[gids][bi] + k] = gr.gt_offset[gids][bi] + j[bi, ti]
         gi_b, ti_b, jj = np.nonzero(taken & (np.arange(gm)[None, None, :]
                                              < gr.n_gt[gids][:, None, None]))
         gt_matched[ti_b, gr.gt_offset[gids][gi_b] + jj] = True
-    return pred_matched, gt_matched
+    return pred_matched, gt_matched, partner
 
 
 def match_pose(crit: PairCriteria, thresholds: Thresholds) -> np.ndarray:

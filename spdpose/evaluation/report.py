@@ -81,6 +81,34 @@ def _fmt(v: float | None) -> str:
     return "-" if v is None else f"{v:.1f}"
 
 
+#: Columns of the error table: (key in a summary row, header, format).
+ERROR_COLUMNS = (
+    ("matched", "matched", "{:d}"),
+    ("iou", "IoU", "{:.2f}"),
+    ("degrees", "deg", "{:.1f}"),
+    ("shift_cm", "cm", "{:.1f}"),
+    ("size_ratio", "size", "{:.2f}"),
+    ("scale_ratio", "scale", "{:.2f}"),
+    ("extent_ratio", "extent", "{:.2f}"),
+    ("volume_off_2x_percent", ">2x %", "{:.1f}"),
+)
+
+
+def print_errors(console: Console, summary: dict, iou_mode: str, pose_iou: float) -> None:
+    """Print :func:`~spdpose.evaluation.errors.summarize`'s medians as a table."""
+    table = Table(title=f"Medians over the pairs matched at 3D IoU > {pose_iou:g} ('{iou_mode}'); "
+                  "size = scale x extent, predicted / true; >2x: volumes apart by over 2x")
+    table.add_column("category")
+    table.add_column("GT", justify="right")
+    for _, header, _ in ERROR_COLUMNS:
+        table.add_column(header, justify="right")
+    for name, row in summary.items():
+        cells = ["-" if row[key] is None else fmt.format(row[key])
+                 for key, _, fmt in ERROR_COLUMNS]
+        table.add_row(name, str(row["n_gt"]), *cells, style="bold" if name == "all" else None)
+    console.print(table)
+
+
 def print_table(console: Console, result: EvaluationResult, accuracy: bool = False) -> None:
     """Print the AP table (and the accuracy table when asked) with the IoU mode in the title."""
     kinds = [("ap", "AP (%)")] + ([("acc", "accuracy (%)")] if accuracy else [])
