@@ -99,7 +99,7 @@ def match_iou(crit: PairCriteria, thresholds: Thresholds) -> tuple[np.ndarray, n
         pred_matched (T, Np) and gt_matched (T, Ng) bool, over the group-ordered prediction and
         ground-truth slots of ``crit.groups``.
     """
-    pred_matched, gt_matched, _ = match_iou_partners(crit, thresholds)
+    pred_matched, gt_matched, _ = _greedy_iou(crit, thresholds, partners=False)
     return pred_matched, gt_matched
 
 
@@ -112,6 +112,14 @@ def match_iou_partners(crit: PairCriteria, thresholds: Thresholds
         group-ordered ground-truth slot a prediction was matched to at each threshold, -1 where
         it was not matched.
     """
+    pred_matched, gt_matched, partner = _greedy_iou(crit, thresholds, partners=True)
+    assert partner is not None
+    return pred_matched, gt_matched, partner
+
+
+def _greedy_iou(crit: PairCriteria, thresholds: Thresholds, partners: bool
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    # The AP path calls this at 101 thresholds: it records partners only when asked.
     gr = crit.groups
     thr = np.asarray(thresholds.iou, np.float64)
     n_t = thr.size
@@ -119,7 +127,7 @@ def match_iou_partners(crit: PairCriteria, thresholds: Thresholds
     n_gt_total = int(gr.n_gt.sum())
     pred_matched = np.zeros((n_t, n_pred_total), bool)
     gt_matched = np.zeros((n_t, n_gt_total), bool)
-    partner = np.full((n_t, n_pred_total), -1, np.int64)
+    partner = np.full((n_t, n_pred_total), -1, np.int64) if partners else None
     for gids in _pair_groups(crit):
         pm, gm = int(gr.n_pred[gids].max()), int(gr.n_gt[gids].max())
         b = gids.size
@@ -142,7 +150,8 @@ def match_iou_partners(crit: PairCriteria, thresholds: Thresholds
             bi, ti = np.nonzero(ok)
             taken[bi, ti, j[bi, ti]] = True
             pred_matched[ti, gr.pred_offset[gids][bi] + k] = True
-            partner[ti, gr.pred_offset[gids][bi] + k] = gr.gt_offset[gids][bi] + j[bi, ti]
+            if partner is not None:
+                partner[ti, gr.pred_offset[gids][bi] + k] = gr.gt_offset[gids][bi] + j[bi, ti]
         gi_b, ti_b, jj = np.nonzero(taken & (np.arange(gm)[None, None, :]
                                              < gr.n_gt[gids][:, None, None]))
         gt_matched[ti_b, gr.gt_offset[gids][gi_b] + jj] = True

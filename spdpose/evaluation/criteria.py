@@ -35,6 +35,9 @@ class Groups:
         gt_offset: (B,) start of the group's ground truth in the ground-truth arrays.
         pair_offset: (B,) start of the group's n_pred x n_gt pairs (row-major) in the pair arrays.
         pred_scores: (Np,) scores of all predictions, group by group, highest first in a group.
+        pred_index: (Np,) for each group-ordered prediction slot, its index in the
+            frame-concatenated prediction arrays (see :func:`concatenate`).
+        gt_index: (Ng,) the same for the ground-truth slots.
     """
 
     frame: np.ndarray
@@ -45,6 +48,8 @@ class Groups:
     gt_offset: np.ndarray
     pair_offset: np.ndarray
     pred_scores: np.ndarray
+    pred_index: np.ndarray
+    gt_index: np.ndarray
 
     def __len__(self) -> int:
         return int(self.frame.shape[0])
@@ -75,14 +80,8 @@ class PairCriteria:
         return getattr(self, name)[start:start + p * n].reshape(p, n)
 
 
-def build_groups(frames: list[Frame]) -> tuple[Groups, np.ndarray, np.ndarray]:
-    """Split the frames into (frame, category) groups in the reference's order.
-
-    Returns:
-        groups; pred_index (Np,) and gt_index (Ng,): for each slot of the group-ordered
-        prediction/ground-truth arrays, the (frame, position) flattened into an index of the
-        frame-concatenated arrays (see :func:`concatenate`).
-    """
+def build_groups(frames: list[Frame]) -> Groups:
+    """Split the frames into (frame, category) groups in the reference's order."""
     frame_l, cls_l, np_l, ng_l = [], [], [], []
     pred_idx, gt_idx, scores = [], [], []
     p_base = g_base = 0
@@ -109,13 +108,12 @@ def build_groups(frames: list[Frame]) -> tuple[Groups, np.ndarray, np.ndarray]:
     n_gt = np.asarray(ng_l, np.int64)
     offsets = [np.concatenate([[0], np.cumsum(a)[:-1]]).astype(np.int64) if a.size
                else np.zeros(0, np.int64) for a in (n_pred, n_gt, n_pred * n_gt)]
-    groups = Groups(np.asarray(frame_l, np.int64), np.asarray(cls_l, np.int64), n_pred, n_gt,
-                    offsets[0], offsets[1], offsets[2],
-                    np.concatenate(scores) if scores else np.zeros(0))
     def cat(parts: list[np.ndarray]) -> np.ndarray:
         return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
-    return groups, cat(pred_idx), cat(gt_idx)
+    return Groups(np.asarray(frame_l, np.int64), np.asarray(cls_l, np.int64), n_pred, n_gt,
+                  offsets[0], offsets[1], offsets[2],
+                  np.concatenate(scores) if scores else np.zeros(0), cat(pred_idx), cat(gt_idx))
 
 
 def concatenate(frames: list[Frame], side: str) -> dict[str, np.ndarray]:
@@ -126,6 +124,11 @@ def concatenate(frames: list[Frame], side: str) -> dict[str, np.ndarray]:
              "handle_visibility": (0,)}
     return {n: (np.concatenate([getattr(p, n) for p in parts]) if parts else np.zeros(empty[n]))
             for n in names}
+
+
+def similarity_scale(srt: np.ndarray) -> np.ndarray:
+    """(M,) scale of (M, 4, 4) similarity transforms: the cube root of the 3x3 determinant."""
+    return np.cbrt(np.linalg.det(srt[:, :3, :3]))
 
 
 def rotation_translation_errors(pred_srt: np.ndarray, gt_srt: np.ndarray, symmetric: np.ndarray
@@ -143,8 +146,8 @@ def rotation_translation_errors(pred_srt: np.ndarray, gt_srt: np.ndarray, symmet
         degrees (M,), shift_cm (M,).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
-        r1 = pred_srt[:, :3, :3] / np.cbrt(np.linalg.det(pred_srt[:, :3, :3]))[:, None, None]
-        r2 = gt_srt[:, :3, :3] / np.cbrt(np.linalg.det(gt_srt[:, :3, :3]))[:, None, None]
+        r1 = pred_srt[:, :3, :3] / similarity_scale(pred_srt)[:, None, None]
+        r2 = gt_srt[:, :3, :3] / similarity_scale(gt_srt)[:, None, None]
         cos_full = (np.einsum("mij,mij->m", r1, r2) - 1.0) / 2.0
         y1, y2 = r1[:, :, 1], r2[:, :, 1]
         cos_y = np.einsum("mi,mi->m", y1, y2) / (np.linalg.norm(y1, axis=1)
@@ -162,7 +165,7 @@ def compute_criteria(frames: list[Frame], iou_mode: str) -> PairCriteria:
         frames: the frames to score.
         iou_mode: ``legacy``, ``fixed`` or ``exact`` (see :mod:`spdpose.evaluation.boxes`).
     """
-    groups, pred_index, gt_index = build_groups(frames)
+    groups = build_groups(frames)
     pred = concatenate(frames, "pred")
     gt = concatenate(frames, "gt")
     # Pair k of group g is (pred slot pred_offset + k // n_gt, gt slot gt_offset + k % n_gt).
@@ -173,8 +176,8 @@ def compute_criteria(frames: list[Frame], iou_mode: str) -> PairCriteria:
     n_gt = np.repeat(groups.n_gt, counts)
     p_slot = np.repeat(groups.pred_offset, counts) + local // np.maximum(n_gt, 1)
     g_slot = np.repeat(groups.gt_offset, counts) + local % np.maximum(n_gt, 1)
-    pi = pred_index[p_slot]
-    gi = gt_index[g_slot]
+    pi = groups.pred_index[p_slot]
+    gi = groups.gt_index[g_slot]
     cls = groups.class_id[owner]
     symmetric = np.isin(cls, SYMMETRIC_IDS) | ((cls == MUG_ID) & (gt["handle_visibility"][gi] == 0))
     iou = iou_3d(iou_mode, pred["srt"][pi], pred["sizes"][pi], gt["srt"][gi], gt["sizes"][gi],
@@ -213,7 +216,8 @@ def subset(crit: PairCriteria, pred_in: np.ndarray, gt_in: np.ndarray
         return (np.cumsum(a) - a).astype(np.int64)
 
     groups = Groups(gr.frame, gr.class_id, n_pred_new, n_gt_new, starts(n_pred_new),
-                    starts(n_gt_new), starts(n_pred_new * n_gt_new), gr.pred_scores[pred_in])
+                    starts(n_gt_new), starts(n_pred_new * n_gt_new), gr.pred_scores[pred_in],
+                    gr.pred_index[pred_in], gr.gt_index[gt_in])
     sub = PairCriteria(groups, crit.iou_mode, crit.iou[keep], crit.degrees[keep],
                        crit.shift_cm[keep])
     return sub, np.flatnonzero(pred_in)

@@ -17,7 +17,7 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES
 from spdpose.evaluation.ap import Thresholds, match_iou_partners
-from spdpose.evaluation.criteria import PairCriteria, build_groups, concatenate
+from spdpose.evaluation.criteria import PairCriteria, concatenate, similarity_scale
 from spdpose.evaluation.readers import Frame
 
 #: Volume ratio beyond which a pair's 3D IoU is below 0.5 whatever its pose.
@@ -62,7 +62,7 @@ def pair_errors(frames: list[Frame], crit: PairCriteria, pose_iou: float = 0.1) 
         crit: their pair criteria (:func:`~spdpose.evaluation.criteria.compute_criteria`).
         pose_iou: the matching threshold (the reference's pose metrics use 0.1).
     """
-    groups, pred_index, gt_index = build_groups(frames)
+    groups = crit.groups
     pred_m, _, partner = match_iou_partners(crit, Thresholds(iou=np.array([pose_iou]),
                                                              pose_iou=pose_iou))
     p_slot = np.flatnonzero(pred_m[0])
@@ -72,16 +72,13 @@ def pair_errors(frames: list[Frame], crit: PairCriteria, pose_iou: float = 0.1) 
     j = g_slot - groups.gt_offset[owner]
     pair = groups.pair_offset[owner] + k * groups.n_gt[owner] + j
     pred, gt = concatenate(frames, "pred"), concatenate(frames, "gt")
-    pi, gi = pred_index[p_slot], gt_index[g_slot]
-
-    def scale(srt: np.ndarray) -> np.ndarray:
-        return np.cbrt(np.linalg.det(srt[:, :3, :3]))
+    pi, gi = groups.pred_index[p_slot], groups.gt_index[g_slot]
 
     def box_volume(sizes: np.ndarray) -> np.ndarray:
         return np.prod(sizes, axis=1)
 
     with np.errstate(divide="ignore", invalid="ignore"):
-        scale_ratio = scale(pred["srt"][pi]) / scale(gt["srt"][gi])
+        scale_ratio = similarity_scale(pred["srt"][pi]) / similarity_scale(gt["srt"][gi])
         extent_ratio = np.cbrt(box_volume(pred["sizes"][pi]) / box_volume(gt["sizes"][gi]))
     all_gt_cls = np.repeat(groups.class_id, groups.n_gt)
     n_gt = np.bincount(all_gt_cls - 1, minlength=len(CATEGORIES)).astype(np.int64)
