@@ -102,8 +102,16 @@ def test_train_segmenter_command_and_detection(tmp_path):
     assert res.exit_code == 0, res.stderr
     out = tmp_path / "seg.onnx"
     res = run_cli("train", "segmenter", scenes, "-o", out, "--steps", "2", "--batch", "2",
-                  "--cache", tmp_path / "c")
+                  "--cache", tmp_path / "c", "--class-balance", "0.25", "--log", tmp_path / "log")
     assert res.exit_code == 0, res.stderr
+    # The weights logged are the ones of the scenes' own pixel frequencies.
+    from spdpose.train.segmenter import class_weights
+
+    frames = np.load(tmp_path / "c" / "classes.npy")
+    expected = class_weights(frames, 7, 0.25)
+    logged = [line for line in (tmp_path / "log").read_text().splitlines() if "class weights" in line]
+    assert len(logged) == 1
+    np.testing.assert_allclose([float(v) for v in logged[0].split()[-7:]], expected, atol=1e-3)
     seg = open_segmenter(out)
     assert seg.needs_depth and seg.categories[0] == "bottle" and seg.spec.input_scale == 0.5
     from spdpose.images import read_depth, read_rgb
@@ -119,3 +127,24 @@ def test_train_segmenter_command_and_detection(tmp_path):
         seg.detect(rgb)
     meta = json.loads(json.dumps(seg.info()))
     assert meta["kind"] == "segmenter-rgbd"
+    res = run_cli("train", "segmenter", scenes, "-o", tmp_path / "bad.onnx", "--steps", "2",
+                  "--cache", tmp_path / "c", "--class-balance", "-1")
+    assert res.exit_code == 2 and "--class-balance" in res.stderr
+    assert not (tmp_path / "bad.onnx").exists()
+
+
+def test_class_weights_against_hand_computed_frequencies():
+    pytest.importorskip("torch")
+    from spdpose.train.segmenter import class_weights
+
+    # 6 background pixels, 2 of class 1, none of class 2, one ignored (255).
+    classes = np.array([[[0, 0, 0, 255], [0, 0, 0, 1], [1, 255, 255, 255]]], np.uint8)
+    w = class_weights(classes, 3, 0.5)
+    f0, f1 = 0.75, 0.25
+    raw = np.array([f0 ** -0.5, f1 ** -0.5])
+    raw /= f0 * raw[0] + f1 * raw[1]
+    np.testing.assert_allclose(w, [raw[0], raw[1], raw[1]], rtol=1e-6)
+    assert abs(f0 * w[0] + f1 * w[1] - 1.0) < 1e-6  # the pixel-weighted mean weight is 1
+    np.testing.assert_array_equal(class_weights(classes, 3, 0.0), np.ones(3, np.float32))
+    with pytest.raises(ValueError, match="no labelled pixels"):
+        class_weights(np.full((1, 2, 2), 255, np.uint8), 3, 0.5)

@@ -184,6 +184,9 @@ def register(app: typer.Typer) -> None:
         threads: int = typer.Option(0, "--threads", help="PyTorch threads (0: its default)."),
         workers: int = typer.Option(2, "--workers", help="Processes resizing the frames."),
         seed: int = typer.Option(0, "--seed", help="Seed of initialisation and sampling."),
+        class_balance: float = typer.Option(
+            0.0, "--class-balance", help="Weigh the category loss by each class's pixel "
+            "frequency to this negative power (0: unweighted; 0.5: inverse square root)."),
         log: Path | None = typer.Option(None, "--log", help="Append progress lines here."),
     ) -> None:
         """The light RGB-D segmenter (categories + instance boundaries per pixel at half
@@ -205,6 +208,8 @@ def register(app: typer.Typer) -> None:
 
             if steps < 1 or batch < 1:
                 raise InputError("--steps/--batch", "must be at least 1")
+            if not 0.0 <= class_balance <= 1.0:
+                raise InputError("--class-balance", f"must be in [0, 1], not {class_balance}")
             for folder in data:
                 if not folder.is_dir():
                     raise InputError(folder, "not a folder of synthetic scenes")
@@ -223,7 +228,8 @@ def register(app: typer.Typer) -> None:
             if batch > len(frames.rgb):
                 raise InputError(data[0], f"only {len(frames.rgb)} frames for batches of {batch}")
             say(f"{len(frames.rgb)} training frames")
-            settings = SegSettings(steps=steps, batch=batch, lr=lr, seed=seed)
+            settings = SegSettings(steps=steps, batch=batch, lr=lr, seed=seed,
+                                   class_balance=class_balance)
             ckpt = checkpoint or output.with_suffix(".pt")
             with _interruptible(console, ckpt):
                 net, state = train_segmenter(
@@ -232,5 +238,6 @@ def register(app: typer.Typer) -> None:
             say(f"stopped at step {state['step']}: {state['samples']} frames seen, "
                 f"{state['seconds']:.0f} s of training in all")
             diff = export_segmenter(net, output, spec, name=output.stem,
-                                    training={**state, "frames": len(frames.rgb)})
+                                    training={**state, "frames": len(frames.rgb),
+                                              "class_balance": class_balance})
             say(f"wrote {output} (verified against PyTorch: {diff:.2g})")

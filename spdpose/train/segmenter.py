@@ -157,7 +157,12 @@ def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, worke
 
 @dataclass
 class SegSettings:
-    """Knobs of a segmenter training run (stored in the checkpoint)."""
+    """Knobs of a segmenter training run (stored in the checkpoint).
+
+    ``class_balance`` is the exponent ``a`` of the category cross-entropy's class weights
+    ``f_c ** -a`` (``f_c`` the class's share of the training pixels; see :func:`class_weights`):
+    0 leaves the loss unweighted, 0.5 weighs by the inverse square root of the frequency.
+    """
 
     steps: int = 2000
     batch: int = 8
@@ -167,6 +172,34 @@ class SegSettings:
     boundary_pos_weight: float = 4.0
     colour_jitter: float = 0.2
     crop: tuple[int, int] = (144, 192)
+    class_balance: float = 0.0
+
+
+def class_weights(classes: np.ndarray, n_classes: int, exponent: float) -> np.ndarray:
+    """Cross-entropy weights ``f_c ** -exponent``, scaled so that their pixel-weighted mean
+    ``sum_c f_c w_c`` is 1 (the loss keeps its scale while rare classes count more).
+
+    Args:
+        classes: (N, h, w) uint8 class maps (0 background, 1..n_classes-1 categories); other
+            values are ignored.
+        n_classes: 1 + the number of categories.
+        exponent: 0 gives all ones; 0.5 the inverse square root of the frequencies.
+
+    Returns:
+        (n_classes,) float32; a class absent from ``classes`` gets the largest weight present.
+    """
+    counts = np.zeros(n_classes, np.float64)
+    for frame in classes:  # frame by frame: a cache of 10 000 frames is several GB
+        counts += np.bincount(frame.ravel(), minlength=256)[:n_classes]
+    if counts.sum() == 0:
+        raise ValueError("no labelled pixels to weigh the classes by")
+    freq = counts / counts.sum()
+    present = freq > 0
+    w = np.zeros(n_classes, np.float64)
+    w[present] = freq[present] ** -float(exponent)
+    w /= (freq * w).sum()
+    w[~present] = w[present].max()
+    return w.astype(np.float32)
 
 
 def make_seg_batch(frames: SegFrames, idx: np.ndarray, spec: RgbdInputSpec,
@@ -237,6 +270,12 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                     "settings": asdict(settings), "spec": asdict(spec)}, tmp)
         tmp.replace(checkpoint)
 
+    weight = None
+    if settings.class_balance:
+        weight = torch.from_numpy(class_weights(frames.classes, len(CATEGORIES) + 1,
+                                                settings.class_balance))
+        if log is not None:
+            log("class weights " + " ".join(f"{w:.3f}" for w in weight.tolist()))
     net.train()
     running = [0.0, 0.0]
     logged_step = state["step"]  # a resumed run's first line covers fewer than 25 steps
@@ -251,7 +290,7 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
             for group in opt.param_groups:
                 group["lr"] = settings.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
             cls_logits, bnd_logits = net(x)
-            loss_cls = F.cross_entropy(cls_logits, cls_t, ignore_index=-1)
+            loss_cls = F.cross_entropy(cls_logits, cls_t, weight=weight, ignore_index=-1)
             per = F.binary_cross_entropy_with_logits(
                 bnd_logits[:, 0], bnd_t, reduction="none",
                 pos_weight=torch.tensor(settings.boundary_pos_weight))
