@@ -4,8 +4,9 @@
 #
 #   benchmarks/eval_default_models.sh OUT_DIR [HELDOUT_DIR]
 #
-# MODEL and SEGMENTER (environment) replace the bundled files. HELDOUT_DIR defaults to OUT_DIR/heldout, made with a seed the training never saw (99; the
-# bundled models were trained on seeds 11 and 12). Writes, under OUT_DIR:
+# MODEL and SEGMENTER (environment) replace the bundled files. HELDOUT_DIR defaults to
+# OUT_DIR/heldout, made with a seed the training never saw (99; the bundled models were trained
+# on seeds from 11 up, see the model card). Writes, under OUT_DIR:
 #   gt_masks/              predictions with the ground-truth masks (PLY in the NOCS frame)
 #   seg_<thr>/             predictions with the bundled segmenter at --score-threshold <thr> (0.5, 0.4)
 #   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU (fixed: with --errors)
