@@ -25,3 +25,8 @@ class InputError(SpdposeError, ValueError):
         self.source = None if source is None else str(source)
         self.problem = problem
         super().__init__(f"{self.source}: {problem}" if self.source else problem)
+
+    def __reduce__(self):
+        # Worker processes (scene cutting, batch jobs) send errors back pickled; the default
+        # reduction would call __init__ with the formatted message alone.
+        return (type(self), (self.source, self.problem))

@@ -140,3 +140,18 @@ def test_quiet_keeps_the_error_line(frame):
     res = run_cli("predict", frame["rgb"], frame["depth"], "--nocs-map", frame["coord"], "-q")
     assert res.exit_code == 2
     assert res.stderr.startswith("error: ") and str(frame["depth"]) in res.stderr
+
+
+def test_input_errors_survive_pickling_with_their_fields():
+    # Worker processes send errors back pickled; a broken reduction turned one bad frame into
+    # an unrelated BrokenProcessPool.
+    import pickle
+
+    from spdpose.errors import InputError
+
+    err = pickle.loads(pickle.dumps(InputError("scenes/0001_depth.png", "no valid pixels")))
+    assert isinstance(err, InputError)
+    assert (err.source, err.problem) == ("scenes/0001_depth.png", "no valid pixels")
+    assert str(err) == "scenes/0001_depth.png: no valid pixels"
+    bare = pickle.loads(pickle.dumps(InputError(None, "--steps must be positive")))
+    assert bare.source is None and str(bare) == "--steps must be positive"

@@ -148,3 +148,25 @@ def test_class_weights_against_hand_computed_frequencies():
     np.testing.assert_array_equal(class_weights(classes, 3, 0.0), np.ones(3, np.float32))
     with pytest.raises(ValueError, match="no labelled pixels"):
         class_weights(np.full((1, 2, 2), 255, np.uint8), 3, 0.5)
+
+
+def test_segmenter_frames_skip_a_frame_without_valid_depth(tmp_path):
+    pytest.importorskip("torch")
+    import cv2
+
+    from spdpose.train.segmenter import build_frames
+
+    scenes = tmp_path / "scenes"
+    res = run_cli("synth", scenes, "--frames", "2", "--seed", "4", "--width", "320",
+                  "--height", "240", "-q")
+    assert res.exit_code == 0, res.stderr
+    spec = RgbdInputSpec()
+    full = build_frames([scenes], tmp_path / "full", spec)
+    depth = cv2.imread(str(scenes / "0000_depth.png"), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(scenes / "0000_depth.png"), np.zeros_like(depth))
+    lines = []
+    frames = build_frames([scenes], tmp_path / "cache", spec, workers=2, log=lines.append)
+    assert frames.rgb.shape[0] == 1  # frame 0001 alone
+    np.testing.assert_array_equal(frames.classes[0], full.classes[1])
+    assert any("0000_depth.png" in line and "no valid pixels" in line for line in lines)
+    assert json.loads((tmp_path / "cache" / "cache.json").read_text())["skipped_frames"] == 1

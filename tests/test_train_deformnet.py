@@ -134,3 +134,51 @@ def test_train_deformnet_command_runs_resumes_and_exports(tiny_scenes, tmp_path)
 
 def test_train_settings_defaults_are_the_papers_sampling():
     assert TrainSettings().train_points == 1024 and TrainSettings().shift_m == 0.01
+
+
+def _copy_with_blank_depth(src, dst, stem):
+    """A copy of a scene folder in which frame ``stem`` has no valid depth pixel."""
+    import shutil
+
+    import cv2
+
+    shutil.copytree(src, dst)
+    blank = np.zeros_like(cv2.imread(str(dst / f"{stem}_depth.png"), cv2.IMREAD_UNCHANGED))
+    cv2.imwrite(str(dst / f"{stem}_depth.png"), blank)
+    return dst
+
+
+def test_a_frame_without_valid_depth_is_skipped_and_recorded(tiny_scenes, tmp_path):
+    # A synthetic camera nearer to everything than the sensor's range gives such a frame
+    # (seen in seed 17): the cut goes on without it, through the worker processes too.
+    import shutil
+
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    for f in tiny_scenes.glob("0000_*"):
+        shutil.copy(f, alone / f.name)
+    expected = build_instances([alone], tmp_path / "c0", crop_size=96, max_points=512)
+    scenes = _copy_with_blank_depth(tiny_scenes, tmp_path / "scenes", "0001")
+    lines = []
+    data = build_instances([scenes], tmp_path / "cache", crop_size=96, max_points=512,
+                           workers=2, log=lines.append)
+    assert len(data) == len(expected) > 0
+    np.testing.assert_array_equal(data.points, expected.points)
+    np.testing.assert_array_equal(data.cat_ids, expected.cat_ids)
+    skipped = [line for line in lines if line.startswith("skipped a frame")]
+    assert len(skipped) == 1 and "0001_depth.png" in skipped[0] and "no valid pixels" in skipped[0]
+    assert json.loads((tmp_path / "cache" / "cache.json").read_text())["skipped_frames"] == 1
+
+
+def test_a_missing_points_file_stops_the_cut_with_its_name(tiny_scenes, tmp_path):
+    import shutil
+
+    from spdpose.errors import InputError
+
+    scenes = tmp_path / "scenes"
+    shutil.copytree(tiny_scenes, scenes)
+    (scenes / "0001_points.npy").unlink()
+    # The error crosses the process pool intact (InputError pickles with its fields).
+    with pytest.raises(InputError, match="0001_points.npy: missing"):
+        build_instances([scenes], tmp_path / "cache", crop_size=96, max_points=512, workers=2)
+    assert not (tmp_path / "cache" / "cache.json").exists()

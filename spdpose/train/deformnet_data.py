@@ -83,8 +83,14 @@ def symmetry_map(rotation: np.ndarray) -> np.ndarray:
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 
 
-def _frame_instances(args) -> list[dict]:
-    """Cut every labelled instance of one frame (runs in a worker process)."""
+def _frame_instances(args) -> tuple[list[dict], str | None]:
+    """Cut every labelled instance of one frame (runs in a worker process).
+
+    Returns:
+        The instances, and None; or, for a frame whose images cannot be used, no instances
+        and the reason (a synthetic frame can have no valid depth pixel when the camera is
+        nearer to everything than the sensor model's range).
+    """
     folder, stem, crop_size, max_points, seed = args
     folder = Path(folder)
     label = json.loads((folder / f"{stem}_label.json").read_text(encoding="utf-8"))
@@ -93,10 +99,13 @@ def _frame_instances(args) -> list[dict]:
         raise InputError(points_file, "missing: make the scenes with spdpose synth "
                          "--model-points 1024")
     model_points = np.load(points_file, allow_pickle=False)
-    rgb = read_rgb(folder / f"{stem}_color.png")
-    depth = read_depth(folder / f"{stem}_depth.png").metres
-    mask = read_instance_mask(folder / f"{stem}_mask.png")
-    coords = read_nocs_map(folder / f"{stem}_coord.png")
+    try:
+        rgb = read_rgb(folder / f"{stem}_color.png")
+        depth = read_depth(folder / f"{stem}_depth.png").metres
+        mask = read_instance_mask(folder / f"{stem}_mask.png")
+        coords = read_nocs_map(folder / f"{stem}_coord.png")
+    except InputError as err:
+        return [], str(err)
     h, w = depth.shape
     cam = label["intrinsics"]
     intrinsics = Intrinsics(fx=float(cam["fx"]), fy=float(cam["fy"]), cx=float(cam["cx"]),
@@ -135,7 +144,7 @@ def _frame_instances(args) -> list[dict]:
             "cat_ids": np.int64(CATEGORIES.index(cat)),
             "symmetric": np.bool_(sym),
         })
-    return out
+    return out, None
 
 
 def scene_stems(folder: Path) -> list[str]:
@@ -164,9 +173,15 @@ def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_poi
                               for k in FIELDS})
     jobs = [(str(f), s, crop_size, max_points, seed) for f, s in stems]
     items: list[dict] = []
+    skipped = 0
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        for n, frame_items in enumerate(pool.map(_frame_instances, jobs, chunksize=8)):
+        for n, (frame_items, problem) in enumerate(pool.map(_frame_instances, jobs,
+                                                            chunksize=8)):
             items.extend(frame_items)
+            if problem is not None:
+                skipped += 1
+                if log is not None:
+                    log(f"skipped a frame: {problem}")
             if log is not None and (n + 1) % 500 == 0:
                 log(f"cut {n + 1}/{len(jobs)} frames, {len(items)} instances")
     if not items:
@@ -178,5 +193,6 @@ def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_poi
         with open(tmp, "wb") as fh:
             np.save(fh, getattr(data, k), allow_pickle=False)
         os.replace(tmp, cache / f"{k}.npy")
-    index.write_text(json.dumps({"key": key, "instances": len(data)}) + "\n", encoding="utf-8")
+    index.write_text(json.dumps({"key": key, "instances": len(data), "skipped_frames": skipped})
+                     + "\n", encoding="utf-8")
     return data

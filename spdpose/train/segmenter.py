@@ -87,14 +87,20 @@ class RgbdSegNet(nn.Module):
                 F.interpolate(self.boundary(d), size=size, mode="bilinear", align_corners=False))
 
 
-def _frame_targets(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One frame at the network's resolution: RGB, depth, class and boundary targets."""
+def _frame_targets(args) -> tuple[tuple[np.ndarray, ...] | None, str | None]:
+    """One frame at the network's resolution: (RGB, depth, class and boundary targets), None;
+    or None and the reason for a frame whose images cannot be used (as in
+    :func:`spdpose.train.deformnet_data.build_instances`).
+    """
     folder, stem, spec = args
     folder = Path(folder)
     label = json.loads((folder / f"{stem}_label.json").read_text(encoding="utf-8"))
-    rgb = read_rgb(folder / f"{stem}_color.png")
-    depth = read_depth(folder / f"{stem}_depth.png").metres
-    ids = read_instance_mask(folder / f"{stem}_mask.png")
+    try:
+        rgb = read_rgb(folder / f"{stem}_color.png")
+        depth = read_depth(folder / f"{stem}_depth.png").metres
+        ids = read_instance_mask(folder / f"{stem}_mask.png")
+    except InputError as err:
+        return None, str(err)
     small_rgb, small_d = resize_frame(rgb, depth, spec)
     h, w = small_d.shape
     small_ids = cv2.resize(ids.astype(np.uint16), (w, h), interpolation=cv2.INTER_NEAREST)
@@ -110,7 +116,7 @@ def _frame_targets(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     lab = np.where(labelled, small_ids, 0).astype(np.uint16)
     differs = cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)
     boundary = (differs & labelled).astype(np.uint8)
-    return small_rgb, small_d.astype(np.float16), cls, boundary
+    return (small_rgb, small_d.astype(np.float16), cls, boundary), None
 
 
 @dataclass
@@ -136,12 +142,20 @@ def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, worke
     if index.is_file() and json.loads(index.read_text(encoding="utf-8")).get("key") == key:
         return SegFrames(*(np.load(cache / f"{n}.npy", allow_pickle=False) for n in names))
     parts: list[tuple] = []
+    skipped = 0
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        for k, item in enumerate(pool.map(_frame_targets, [(str(f), s, spec) for f, s in stems],
-                                          chunksize=8)):
-            parts.append(item)
+        for k, (item, problem) in enumerate(pool.map(
+                _frame_targets, [(str(f), s, spec) for f, s in stems], chunksize=8)):
+            if item is None:
+                skipped += 1
+                if log is not None:
+                    log(f"skipped a frame: {problem}")
+            else:
+                parts.append(item)
             if log is not None and (k + 1) % 500 == 0:
                 log(f"resized {k + 1}/{len(stems)} frames")
+    if not parts:
+        raise InputError(folders[0], "no frame could be read")
     if len({p[0].shape for p in parts}) != 1:
         raise InputError(folders[0], "the frames do not all have the same size")
     frames = SegFrames(*(np.stack([p[i] for p in parts]) for i in range(4)))
@@ -151,7 +165,8 @@ def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, worke
         with open(tmp, "wb") as fh:
             np.save(fh, getattr(frames, n), allow_pickle=False)
         os.replace(tmp, cache / f"{n}.npy")
-    index.write_text(json.dumps({"key": key, "frames": len(parts)}) + "\n", encoding="utf-8")
+    index.write_text(json.dumps({"key": key, "frames": len(parts), "skipped_frames": skipped})
+                     + "\n", encoding="utf-8")
     return frames
 
 
