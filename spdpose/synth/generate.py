@@ -130,6 +130,7 @@ def render_frame(index: int, config: GeneratorConfig, renderer: Renderer) -> Fra
     """Sample, render and label one frame (nothing is written)."""
     rng = frame_rng(config.seed, index)
     h, w = config.height, config.width
+    depth = None
     for _ in range(20):
         scene = sample_scene(rng, config.intrinsics, w, h, config.scene,
                              f"s{config.seed}f{index:04d}")
@@ -137,7 +138,16 @@ def render_frame(index: int, config: GeneratorConfig, renderer: Renderer) -> Fra
         counts = np.bincount(result.item.reshape(-1) + 1, minlength=len(scene.items) + 1)[1:]
         labelled = [k for k, it in enumerate(scene.items)
                     if it.kind == "object" and counts[k] >= config.min_visible_pixels]
-        if labelled:
+        if not labelled:
+            depth = None
+            continue
+        # The sensor's depth is drawn here, in the same order of random draws as before, so
+        # that a frame needing no redraw is unchanged. A view nearer to everything than the
+        # sensor's range has no valid depth pixel at all, which no reader accepts: draw again.
+        depth = (config.sensor.depth(result.depth_m, result.cos_incidence, result.albedo_luma,
+                                     config.intrinsics.fx, rng)
+                 if config.sensor is not None else result.depth_m)
+        if np.any(np.round(depth * 1000.0) >= 1.0):
             break
 
     lut = np.full(len(scene.items) + 1, 255, np.uint8)  # index 0 <- item -1 (no hit)
@@ -154,12 +164,12 @@ def render_frame(index: int, config: GeneratorConfig, renderer: Renderer) -> Fra
         coord[box] = encode_nocs_map(result.nocs[box], labelled_px[box])
 
     rgb = result.rgb
+    if depth is None:  # no try labelled an object: the last one's depth, as before
+        depth = (config.sensor.depth(result.depth_m, result.cos_incidence, result.albedo_luma,
+                                     config.intrinsics.fx, rng)
+                 if config.sensor is not None else result.depth_m)
     if config.sensor is not None:
-        depth = config.sensor.depth(result.depth_m, result.cos_incidence, result.albedo_luma,
-                                    config.intrinsics.fx, rng)
         rgb = config.sensor.color(rgb, rng)
-    else:
-        depth = result.depth_m
     color = np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
     depth_mm = np.round(np.clip(depth * 1000.0, 0, 65535)).astype(np.uint16)
 

@@ -35,3 +35,27 @@ def test_seed_changes_the_scene(tmp_path):
     generate_scenes(tmp_path / "b", other, 1)
     assert (tmp_path / "a/0000_color.png").read_bytes() != (tmp_path / "b/0000_color.png"
                                                             ).read_bytes()
+
+
+def test_a_view_without_valid_depth_is_drawn_again():
+    # With a sensor that sees nothing beyond 0.8 m, most first draws of the viewpoint (0.4 to
+    # 1.5 m away) would give a depth image with no valid pixel, which no reader accepts.
+    from spdpose.synth.generate import frame_rng, render_frame
+    from spdpose.synth.render import Renderer
+    from spdpose.synth.scene import sample_scene
+    from spdpose.synth.sensor import SensorModel
+
+    redrawn = {}
+    for far in (0.8, 5.0):  # 5 m: the default sensor
+        config = GeneratorConfig(preset("camera25"), 160, 120, seed=5,
+                                 sensor=SensorModel(range_m=(0.2, far)))
+        renderer = Renderer(config.intrinsics, 160, 120)
+        redrawn[far] = 0
+        for i in range(4):
+            frame = render_frame(i, config, renderer)
+            assert (frame.depth_mm > 0).any() and frame.label["instances"]
+            # A redraw (for no labelled object, or now for no valid depth) moves the camera.
+            first = sample_scene(frame_rng(5, i), config.intrinsics, 160, 120, config.scene,
+                                 f"s5f{i:04d}")
+            redrawn[far] += frame.label["camera"]["distance_m"] != first.distance_m
+    assert redrawn[0.8] >= redrawn[5.0] + 2
