@@ -107,3 +107,14 @@ def standard_scene() -> list[Box]:
         Box("camera", unit_extent(0.7, 0.5, 0.55), 0.16, rotation_xyz(-35, 120, -10),
             np.array([0.2, -0.1, 1.0])),
     ]
+
+
+def copy_with_blank_depth(src: Path, dst: Path, stem: str) -> Path:
+    """A copy of a scene folder in which frame ``stem`` has no valid depth pixel (as a synthetic
+    camera nearer to everything than the sensor's range gives)."""
+    import shutil
+
+    shutil.copytree(src, dst)
+    depth = cv2.imread(str(dst / f"{stem}_depth.png"), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(dst / f"{stem}_depth.png"), np.zeros_like(depth))
+    return dst

@@ -18,6 +18,18 @@ from spdpose.rgbd_segmenter import (
 from spdpose.segment import OnnxSegmenter, open_segmenter
 
 from .cli_runner import run_cli
+from .scenes import copy_with_blank_depth
+
+
+@pytest.fixture(scope="module")
+def two_scenes(tmp_path_factory):
+    """Two synthetic 320x240 frames (read only: copy before changing them)."""
+    pytest.importorskip("torch")  # only the training tests use them
+    out = tmp_path_factory.mktemp("scenes")
+    res = run_cli("synth", out, "--frames", "2", "--seed", "4", "--width", "320",
+                  "--height", "240", "-q")
+    assert res.exit_code == 0, res.stderr
+    return out
 
 
 def test_encode_input_pads_normalises_and_centres_depth():
@@ -94,12 +106,9 @@ def test_open_segmenter_dispatches_and_refuses_other_kinds(scene_segmenter, tiny
         open_segmenter(tiny_model)
 
 
-def test_train_segmenter_command_and_detection(tmp_path):
+def test_train_segmenter_command_and_detection(two_scenes, tmp_path):
     pytest.importorskip("torch")
-    scenes = tmp_path / "scenes"
-    res = run_cli("synth", scenes, "--frames", "2", "--seed", "4", "--width", "320",
-                  "--height", "240", "-q")
-    assert res.exit_code == 0, res.stderr
+    scenes = two_scenes
     out = tmp_path / "seg.onnx"
     res = run_cli("train", "segmenter", scenes, "-o", out, "--steps", "2", "--batch", "2",
                   "--cache", tmp_path / "c", "--class-balance", "0.25", "--log", tmp_path / "log")
@@ -150,20 +159,13 @@ def test_class_weights_against_hand_computed_frequencies():
         class_weights(np.full((1, 2, 2), 255, np.uint8), 3, 0.5)
 
 
-def test_segmenter_frames_skip_a_frame_without_valid_depth(tmp_path):
+def test_segmenter_frames_skip_a_frame_without_valid_depth(two_scenes, tmp_path):
     pytest.importorskip("torch")
-    import cv2
-
     from spdpose.train.segmenter import build_frames
 
-    scenes = tmp_path / "scenes"
-    res = run_cli("synth", scenes, "--frames", "2", "--seed", "4", "--width", "320",
-                  "--height", "240", "-q")
-    assert res.exit_code == 0, res.stderr
     spec = RgbdInputSpec()
-    full = build_frames([scenes], tmp_path / "full", spec)
-    depth = cv2.imread(str(scenes / "0000_depth.png"), cv2.IMREAD_UNCHANGED)
-    cv2.imwrite(str(scenes / "0000_depth.png"), np.zeros_like(depth))
+    full = build_frames([two_scenes], tmp_path / "full", spec)
+    scenes = copy_with_blank_depth(two_scenes, tmp_path / "scenes", "0000")
     lines = []
     frames = build_frames([scenes], tmp_path / "cache", spec, workers=2, log=lines.append)
     assert frames.rgb.shape[0] == 1  # frame 0001 alone

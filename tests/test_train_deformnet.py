@@ -20,6 +20,7 @@ from spdpose.train.deformnet_train import (  # noqa: E402
 )
 
 from .cli_runner import run_cli  # noqa: E402
+from .scenes import copy_with_blank_depth  # noqa: E402
 
 
 def rotation_about(axis: str, deg: float) -> np.ndarray:
@@ -136,18 +137,6 @@ def test_train_settings_defaults_are_the_papers_sampling():
     assert TrainSettings().train_points == 1024 and TrainSettings().shift_m == 0.01
 
 
-def _copy_with_blank_depth(src, dst, stem):
-    """A copy of a scene folder in which frame ``stem`` has no valid depth pixel."""
-    import shutil
-
-    import cv2
-
-    shutil.copytree(src, dst)
-    blank = np.zeros_like(cv2.imread(str(dst / f"{stem}_depth.png"), cv2.IMREAD_UNCHANGED))
-    cv2.imwrite(str(dst / f"{stem}_depth.png"), blank)
-    return dst
-
-
 def test_a_frame_without_valid_depth_is_skipped_and_recorded(tiny_scenes, tmp_path):
     # A synthetic camera nearer to everything than the sensor's range gives such a frame
     # (seen in seed 17): the cut goes on without it, through the worker processes too.
@@ -158,7 +147,7 @@ def test_a_frame_without_valid_depth_is_skipped_and_recorded(tiny_scenes, tmp_pa
     for f in tiny_scenes.glob("0000_*"):
         shutil.copy(f, alone / f.name)
     expected = build_instances([alone], tmp_path / "c0", crop_size=96, max_points=512)
-    scenes = _copy_with_blank_depth(tiny_scenes, tmp_path / "scenes", "0001")
+    scenes = copy_with_blank_depth(tiny_scenes, tmp_path / "scenes", "0001")
     lines = []
     data = build_instances([scenes], tmp_path / "cache", crop_size=96, max_points=512,
                            workers=2, log=lines.append)

@@ -126,6 +126,14 @@ def frame_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index)])
 
 
+def _sensor_depth(config: GeneratorConfig, result, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) metres: the rendered depth through the sensor model (exact without one)."""
+    if config.sensor is None:
+        return result.depth_m
+    return config.sensor.depth(result.depth_m, result.cos_incidence, result.albedo_luma,
+                               config.intrinsics.fx, rng)
+
+
 def render_frame(index: int, config: GeneratorConfig, renderer: Renderer) -> Frame:
     """Sample, render and label one frame (nothing is written)."""
     rng = frame_rng(config.seed, index)
@@ -144,9 +152,7 @@ def render_frame(index: int, config: GeneratorConfig, renderer: Renderer) -> Fra
         # The sensor's depth is drawn here, in the same order of random draws as before, so
         # that a frame needing no redraw is unchanged. A view nearer to everything than the
         # sensor's range has no valid depth pixel at all, which no reader accepts: draw again.
-        depth = (config.sensor.depth(result.depth_m, result.cos_incidence, result.albedo_luma,
-                                     config.intrinsics.fx, rng)
-                 if config.sensor is not None else result.depth_m)
+        depth = _sensor_depth(config, result, rng)
         if np.any(np.round(depth * 1000.0) >= 1.0):
             break
 
@@ -165,9 +171,7 @@ def render_frame(index: int, config: GeneratorConfig, renderer: Renderer) -> Fra
 
     rgb = result.rgb
     if depth is None:  # no try labelled an object: the last one's depth, as before
-        depth = (config.sensor.depth(result.depth_m, result.cos_incidence, result.albedo_luma,
-                                     config.intrinsics.fx, rng)
-                 if config.sensor is not None else result.depth_m)
+        depth = _sensor_depth(config, result, rng)
     if config.sensor is not None:
         rgb = config.sensor.color(rgb, rng)
     color = np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)

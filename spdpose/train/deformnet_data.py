@@ -87,8 +87,8 @@ def _frame_instances(args) -> tuple[list[dict], str | None]:
     """Cut every labelled instance of one frame (runs in a worker process).
 
     Returns:
-        The instances, and None; or, for a frame whose images cannot be used, no instances
-        and the reason (a synthetic frame can have no valid depth pixel when the camera is
+        The instances, and None; or, for a frame whose images cannot be used, None and the
+        reason (a synthetic frame can have no valid depth pixel when the camera is
         nearer to everything than the sensor model's range).
     """
     folder, stem, crop_size, max_points, seed = args
@@ -105,7 +105,7 @@ def _frame_instances(args) -> tuple[list[dict], str | None]:
         mask = read_instance_mask(folder / f"{stem}_mask.png")
         coords = read_nocs_map(folder / f"{stem}_coord.png")
     except InputError as err:
-        return [], str(err)
+        return None, str(err)
     h, w = depth.shape
     cam = label["intrinsics"]
     intrinsics = Intrinsics(fx=float(cam["fx"]), fy=float(cam["fy"]), cx=float(cam["cx"]),
@@ -147,6 +147,33 @@ def _frame_instances(args) -> tuple[list[dict], str | None]:
     return out, None
 
 
+def map_frames(work, jobs: list, *, workers: int, log=None, progress=None) -> tuple[list, int]:
+    """``work`` over the frames' jobs in worker processes, in job order, skipping the frames it
+    cannot use (the training caches of the DeformNet and of the segmenter).
+
+    Args:
+        work: picklable ``work(job) -> (result, problem)``; ``problem`` is None, or the reason
+            the frame is left out (logged as ``skipped a frame: <problem>``).
+        progress: ``progress(frames_done, results) -> str``, the log line every 500 frames.
+
+    Returns:
+        The results of the usable frames, in job order, and how many frames were skipped.
+    """
+    results: list = []
+    skipped = 0
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for n, (result, problem) in enumerate(pool.map(work, jobs, chunksize=8)):
+            if problem is None:
+                results.append(result)
+            else:
+                skipped += 1
+                if log is not None:
+                    log(f"skipped a frame: {problem}")
+            if log is not None and progress is not None and (n + 1) % 500 == 0:
+                log(progress(n + 1, results))
+    return results, skipped
+
+
 def scene_stems(folder: Path) -> list[str]:
     """Frame prefixes (``0000``, ...) of a scene folder that have a label."""
     return sorted(p.name[: -len("_label.json")] for p in folder.glob("*_label.json"))
@@ -172,18 +199,10 @@ def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_poi
         return InstanceSet(**{k: np.load(cache / f"{k}.npy", allow_pickle=False, mmap_mode=None)
                               for k in FIELDS})
     jobs = [(str(f), s, crop_size, max_points, seed) for f, s in stems]
-    items: list[dict] = []
-    skipped = 0
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        for n, (frame_items, problem) in enumerate(pool.map(_frame_instances, jobs,
-                                                            chunksize=8)):
-            items.extend(frame_items)
-            if problem is not None:
-                skipped += 1
-                if log is not None:
-                    log(f"skipped a frame: {problem}")
-            if log is not None and (n + 1) % 500 == 0:
-                log(f"cut {n + 1}/{len(jobs)} frames, {len(items)} instances")
+    per_frame, skipped = map_frames(
+        _frame_instances, jobs, workers=workers, log=log,
+        progress=lambda n, done: f"cut {n}/{len(jobs)} frames, {sum(map(len, done))} instances")
+    items = [it for frame_items in per_frame for it in frame_items]
     if not items:
         raise InputError(folders[0], "no instance with enough valid pixels")
     data = InstanceSet(**{k: np.stack([it[k] for it in items]) for k in FIELDS})

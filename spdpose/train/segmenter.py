@@ -14,7 +14,6 @@ import math
 import os
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
-from spdpose.train.deformnet_data import scene_stems
+from spdpose.train.deformnet_data import map_frames, scene_stems
 
 CACHE_VERSION = 1
 
@@ -141,19 +140,9 @@ def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, worke
     names = ("rgb", "depth", "classes", "boundary")
     if index.is_file() and json.loads(index.read_text(encoding="utf-8")).get("key") == key:
         return SegFrames(*(np.load(cache / f"{n}.npy", allow_pickle=False) for n in names))
-    parts: list[tuple] = []
-    skipped = 0
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        for k, (item, problem) in enumerate(pool.map(
-                _frame_targets, [(str(f), s, spec) for f, s in stems], chunksize=8)):
-            if item is None:
-                skipped += 1
-                if log is not None:
-                    log(f"skipped a frame: {problem}")
-            else:
-                parts.append(item)
-            if log is not None and (k + 1) % 500 == 0:
-                log(f"resized {k + 1}/{len(stems)} frames")
+    parts, skipped = map_frames(_frame_targets, [(str(f), s, spec) for f, s in stems],
+                                workers=workers, log=log,
+                                progress=lambda n, _: f"resized {n}/{len(stems)} frames")
     if not parts:
         raise InputError(folders[0], "no frame could be read")
     if len({p[0].shape for p in parts}) != 1:
