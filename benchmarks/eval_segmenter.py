@@ -28,19 +28,20 @@ per category, at the network's resolution and at the file's default threshold (o
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from collections import Counter
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from spdpose.camera import resolve_intrinsics
 from spdpose.categories import CATEGORIES
+from spdpose.detections import Detection
 from spdpose.errors import InputError
 from spdpose.images import read_depth, read_rgb
+from spdpose.model_info import set_model_metadata
 from spdpose.nocs_files import read_instance_mask, read_meta
-from spdpose.outputs import umask_mode
+from spdpose.preprocess import mask_bbox
 from spdpose.rgbd_segmenter import RgbdSegmenter, foreground_cores, instances_from_logits
 from spdpose.segment import SCORE_THRESHOLD_KEY, open_segmenter
 
@@ -63,7 +64,9 @@ def match_counts(folder: Path, model: Path, thresholds: tuple[float, ...], frame
                  for e in read_meta(folder / f"{stem}_meta.txt")
                  if 1 <= e.class_id <= len(CATEGORIES) and (mask == e.instance_id).any()]
         n_gt += len(truth)
-        detections = seg.detect(rgb, depth, score_threshold=min(thresholds))
+        intrinsics, _ = resolve_intrinsics(rgb_path, None, None, None, None, None, None)
+        detections = seg.detect(rgb, depth, score_threshold=min(thresholds),
+                                intrinsics=intrinsics)
         for t in thresholds:
             kept = [d for d in detections if d.score >= t]
             n_pred[t] += len(kept)
@@ -142,9 +145,11 @@ def outcome_counts(folder: Path, model: Path, threshold: float | None, frames: i
         ids_small = cv2.resize(ids.astype(np.uint16), (w, h), interpolation=cv2.INTER_NEAREST)
         _, foreground, cores = foreground_cores(out.class_logits, out.boundary_logits,
                                                 out.small_depth_m)
-        found = [(seg.categories[c], score, m) for c, score, m in
-                 instances_from_logits(out.class_logits, out.boundary_logits,
-                                       out.small_depth_m, min_area=seg.min_area)]
+        raw = instances_from_logits(out.class_logits, out.boundary_logits, out.small_depth_m,
+                                    min_area=seg.min_area)
+        found = [(seg.categories[c], score, m) for c, score, m, _ in raw]
+        if seg.classifier is not None:
+            found = classified(seg, rgb, depth, rgb_path, raw)
         for e in read_meta(folder / f"{stem}_meta.txt"):
             truth = ids_small == e.instance_id
             if not 1 <= e.class_id <= len(CATEGORIES) or not truth.any():
@@ -156,6 +161,23 @@ def outcome_counts(folder: Path, model: Path, threshold: float | None, frames: i
             if given is not None:
                 confusion[category, given] += 1
     return counts, confusion, threshold
+
+
+def classified(seg: RgbdSegmenter, rgb, depth, rgb_path: Path, raw: list) -> list:
+    """The instances ``raw`` (of :func:`instances_from_logits`) with the categories and scores
+    of the segmenter's instance classifier, as ``detect`` gives them, masks kept at the
+    network's resolution.
+    """
+    height, width = depth.shape
+    dets, foreground = [], []
+    for k, (category, score, small, fg) in enumerate(raw):
+        mask = cv2.resize(small.astype(np.uint8), (width, height),
+                          interpolation=cv2.INTER_NEAREST).astype(bool)
+        dets.append(Detection(k, seg.categories[category], score, mask, mask_bbox(mask)))
+        foreground.append(fg)
+    intrinsics, _ = resolve_intrinsics(rgb_path, None, None, None, None, None, None)
+    dets = seg.classifier.classify(rgb, depth, intrinsics, dets, foreground)
+    return [(d.category, d.score, small) for d, (_, _, small, _) in zip(dets, raw, strict=True)]
 
 
 def print_outcomes(counts: dict[str, Counter], confusion: Counter, threshold: float) -> None:
@@ -177,22 +199,7 @@ def print_outcomes(counts: dict[str, Counter], confusion: Counter, threshold: fl
 
 def write_default_threshold(model: Path, threshold: float) -> None:
     """Set ``spdpose.score_threshold`` in an ONNX file's metadata (replaced atomically)."""
-    import onnx
-
-    m = onnx.load(str(model))
-    kept = [p for p in m.metadata_props if p.key != SCORE_THRESHOLD_KEY]
-    del m.metadata_props[:]
-    m.metadata_props.extend(kept)
-    m.metadata_props.append(onnx.StringStringEntryProto(key=SCORE_THRESHOLD_KEY,
-                                                        value=f"{threshold:g}"))
-    fd, tmp = tempfile.mkstemp(prefix=f".{model.name}.", suffix=".part", dir=model.parent)
-    os.close(fd)
-    try:
-        onnx.save(m, tmp)
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, model)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    set_model_metadata(model, {SCORE_THRESHOLD_KEY: f"{threshold:g}"})
 
 
 def main() -> None:  # noqa: D103

@@ -118,7 +118,7 @@ def _predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsi
                            else DEFAULT_SCORE_THRESHOLD)
     if use_segmenter:
         detections = segmenter.detect(frame.rgb, frame.depth.metres, score_threshold=score_threshold,
-                                      max_objects=max_objects)
+                                      max_objects=max_objects, intrinsics=frame.intrinsics)
     elif files.detections is not None:
         detections = load_detections(files.detections, size, score_threshold=score_threshold,
                                      max_objects=max_objects)

@@ -17,7 +17,8 @@ class ModelInfo:
 
     Attributes:
         path: the file.
-        kind: ``deformnet``, ``segmenter`` or ``unknown`` (no spdpose metadata).
+        kind: ``deformnet``, ``segmenter``, ``segmenter-rgbd``, ``instance-classifier`` or
+            ``unknown`` (no spdpose metadata).
         name: the model's name.
         categories: categories it handles.
         opset: default-domain opset.
@@ -127,6 +128,10 @@ def inspect_model(path: str | Path) -> ModelInfo:
     elif kind == "segmenter-rgbd":
         categories = json.loads(meta.get("spdpose.categories", "[]"))
         sizes = {"stride": int(meta.get("spdpose.stride", "16"))}
+    elif kind == "instance-classifier":
+        categories = json.loads(meta.get("spdpose.categories", "[]"))
+        sizes = {k: int(meta[f"spdpose.{k}"]) for k in ("crop_size", "n_pts")
+                 if f"spdpose.{k}" in meta}
     else:
         categories, sizes = [], {}
     shown = {k: (v if len(v) < 200 else f"<{len(v)} characters>") for k, v in meta.items()}
@@ -138,3 +143,31 @@ def inspect_model(path: str | Path) -> ModelInfo:
         gflop = count_flops(model) if kind != "segmenter" else None
     return ModelInfo(path, kind, meta.get("spdpose.name", path.stem), categories, int(opset),
                      n_params, gflop, sizes, shown)
+
+
+def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:
+    """Set ``metadata_props`` entries of an ONNX file (others kept; the file replaced
+    atomically, so a reader never sees half of it).
+    """
+    import os
+    import tempfile
+
+    import onnx
+
+    from spdpose.outputs import umask_mode
+
+    path = Path(path)
+    model = onnx.load(str(path))
+    kept = [p for p in model.metadata_props if p.key not in entries]
+    del model.metadata_props[:]
+    model.metadata_props.extend(kept)
+    for key, value in entries.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        onnx.save(model, tmp)
+        os.chmod(tmp, umask_mode())
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)

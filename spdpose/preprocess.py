@@ -138,7 +138,14 @@ def colour_crop(rgb: np.ndarray, window: Window, crop_size: int) -> np.ndarray:
         (3, crop_size, crop_size) float32.
     """
     patch = rgb[window.rmin:window.rmax, window.cmin:window.cmax]
-    patch = cv2.resize(patch, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
+    return normalise_crop(cv2.resize(patch, (crop_size, crop_size),
+                                     interpolation=cv2.INTER_LINEAR))
+
+
+def normalise_crop(patch: np.ndarray) -> np.ndarray:
+    """A resized colour crop (S, S, 3) uint8 RGB scaled to [0, 1] and normalised with the
+    ImageNet mean and std, channels first: (3, S, S) float32.
+    """
     x = patch.astype(np.float32) / np.float32(255.0)
     x = (x - IMAGENET_MEAN) / IMAGENET_STD
     return np.ascontiguousarray(x.transpose(2, 0, 1))

@@ -20,15 +20,17 @@ probability over its pixels, which is also its score.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES
 from spdpose.detections import Detection
 from spdpose.errors import InputError
+from spdpose.instance_classifier import InstanceClassifier, load_classifier
 from spdpose.onnx_session import OpenedModel
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
 from spdpose.segment import DEFAULT_SCORE_THRESHOLD, score_threshold_from_metadata
@@ -41,6 +43,22 @@ REQUIRED_METADATA = ("spdpose.contract", "spdpose.categories", "spdpose.input_sc
                      "spdpose.stride", "spdpose.depth_unit_m")
 #: Clip of the relative depth channel, in depth units.
 DEPTH_CLIP = 4.0
+#: Metadata naming the instance classifier that gives each instance its category and score:
+#: a file name in the segmenter file's folder.
+CLASSIFIER_KEY = "spdpose.classifier"
+
+
+def companion_model(segmenter: Path, name: str) -> Path:
+    """The file ``name`` beside ``segmenter``; a bare file name only, so that a model file
+    cannot point elsewhere on the disk.
+    """
+    if Path(name).name != name or name in (".", ".."):
+        raise InputError(segmenter, f"{CLASSIFIER_KEY} must be a file name beside it, not "
+                         f"{name!r}")
+    path = segmenter.parent / name
+    if not path.is_file():
+        raise InputError(segmenter, f"its instance classifier {name} is missing beside it")
+    return path
 
 
 @dataclass(frozen=True)
@@ -187,7 +205,9 @@ def instances_from_logits(class_logits: np.ndarray, boundary_logits: np.ndarray,
         small_depth_m: (h, w) metres.
 
     Returns:
-        (category index, score, (h, w) bool mask) per instance, best score first.
+        (category index, score, (h, w) bool mask, foreground) per instance, best score first;
+        foreground is the mean probability of not being background over the mask (the sum
+        of the category votes, for a second-stage classifier's score).
     """
     prob, fg, cores = foreground_cores(class_logits, boundary_logits, small_depth_m)
     n, comp, stats, _ = cv2.connectedComponentsWithStats(cores.astype(np.uint8), connectivity=4)
@@ -208,7 +228,7 @@ def instances_from_logits(class_logits: np.ndarray, boundary_logits: np.ndarray,
             continue
         votes = prob[1:, mask].mean(axis=1)
         cat = int(votes.argmax())
-        found.append((cat, float(votes[cat]), mask))
+        found.append((cat, float(votes[cat]), mask, float(votes.sum())))
     found.sort(key=lambda item: -item[1])
     return found
 
@@ -220,12 +240,16 @@ class RgbdSegmenter:
         opened: the model file opened by :func:`spdpose.onnx_session.open_model`.
     """
 
-    def __init__(self, opened: OpenedModel):
+    def __init__(self, opened: OpenedModel, *, threads: int = 0, use_classifier: bool = True):
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
         meta = opened.metadata
         missing = [k for k in REQUIRED_METADATA if k not in meta]
         if missing:
             raise InputError(self.path, f"segmenter metadata lacks {', '.join(missing)}")
+        self.classifier: InstanceClassifier | None = None
+        if use_classifier and meta.get(CLASSIFIER_KEY):
+            self.classifier = load_classifier(companion_model(self.path, meta[CLASSIFIER_KEY]),
+                                              threads=threads)
         try:
             contract = int(meta["spdpose.contract"])
             self.categories: list[str] = [str(c) for c in json.loads(meta["spdpose.categories"])]
@@ -253,9 +277,12 @@ class RgbdSegmenter:
         self.default_score_threshold = score_threshold_from_metadata(meta, self.path)
 
     def info(self) -> dict:
-        """Model identity for result documents."""
-        return {"kind": KIND, "name": self.name, "path": str(self.path), "sha256": self.sha256,
+        """Model identity for result documents (with the instance classifier's, if any)."""
+        info = {"kind": KIND, "name": self.name, "path": str(self.path), "sha256": self.sha256,
                 "categories": list(self.categories)}
+        if self.classifier is not None:
+            info["classifier"] = self.classifier.info()
+        return info
 
     def maps(self, rgb: np.ndarray, depth_m: np.ndarray) -> RgbdMaps:
         """The network's per-pixel outputs for one frame, at its resolution, without padding.
@@ -271,23 +298,30 @@ class RgbdSegmenter:
         return RgbdMaps(class_logits[0, :, :h, :w], boundary[0, 0, :h, :w], small_d)
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
-               ) -> list[Detection]:
-        """Detections of one frame.
+               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
+               intrinsics: Intrinsics | None = None) -> list[Detection]:
+        """Detections of one frame, best score first.
 
         Args:
             rgb: (H, W, 3) uint8 RGB.
             depth_m: (H, W) float metres (0 = missing); required.
+            intrinsics: the camera; required when the segmenter has an instance classifier
+                (its metric-extent input).
         """
         if depth_m is None:
             raise InputError(self.path, "this segmenter needs the depth image")
+        if self.classifier is not None and intrinsics is None:
+            raise InputError(self.path, "this segmenter's instance classifier needs the "
+                             "camera intrinsics")
         height, width = depth_m.shape
         out = self.maps(rgb, depth_m)
         found = instances_from_logits(out.class_logits, out.boundary_logits, out.small_depth_m,
                                       min_area=self.min_area)
         dets: list[Detection] = []
-        for k, (cat, score, small_mask) in enumerate(found, start=1):
-            if score < score_threshold:
+        foreground: list[float] = []
+        for k, (cat, score, small_mask, fg) in enumerate(found, start=1):
+            # With a classifier the score becomes foreground x its probability (<= foreground).
+            if (fg if self.classifier is not None else score) < score_threshold:
                 continue
             mask = cv2.resize(small_mask.astype(np.uint8), (width, height),
                               interpolation=cv2.INTER_NEAREST).astype(bool)
@@ -295,13 +329,40 @@ class RgbdSegmenter:
             if bbox is None:
                 continue
             dets.append(Detection(k, self.categories[cat], score, mask, bbox))
-            if max_objects is not None and len(dets) >= max_objects:
+            foreground.append(fg)
+            if self.classifier is None and max_objects is not None and len(dets) >= max_objects:
                 break
-        return dets
+        if self.classifier is None:
+            return dets
+        dets = self.classifier.classify(rgb, depth_m, intrinsics, dets, foreground)
+        dets = sorted((d for d in dets if d.score >= score_threshold), key=lambda d: -d.score)
+        return [replace(d, instance_id=k) for k, d in enumerate(dets[:max_objects], start=1)]
 
 
-def load_rgbd_segmenter(path: str | Path, threads: int = 0) -> RgbdSegmenter:
-    """Open a light RGB-D segmenter file."""
+def attach_classifier(segmenter: str | Path, classifier: str | Path) -> None:
+    """Name ``classifier`` in ``segmenter``'s metadata, so that opening the segmenter opens the
+    classifier too. Both must be in one folder (the entry is a bare file name).
+
+    Raises:
+        InputError: either file is not of its kind, or they lie in different folders.
+    """
+    from spdpose.model_info import set_model_metadata
     from spdpose.onnx_session import open_model
 
-    return RgbdSegmenter(open_model(path, KIND, "an RGB-D segmenter", threads=threads))
+    segmenter, classifier = Path(segmenter), Path(classifier)
+    open_model(segmenter, KIND, "an RGB-D segmenter")
+    load_classifier(classifier)
+    if segmenter.resolve().parent != classifier.resolve().parent:
+        raise InputError(segmenter, f"the classifier {classifier} must be in the same folder")
+    set_model_metadata(segmenter, {CLASSIFIER_KEY: classifier.name})
+
+
+def load_rgbd_segmenter(path: str | Path, threads: int = 0, *, use_classifier: bool = True
+                        ) -> RgbdSegmenter:
+    """Open a light RGB-D segmenter file (and the instance classifier its metadata names,
+    unless ``use_classifier`` is False).
+    """
+    from spdpose.onnx_session import open_model
+
+    return RgbdSegmenter(open_model(path, KIND, "an RGB-D segmenter", threads=threads),
+                         threads=threads, use_classifier=use_classifier)

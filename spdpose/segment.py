@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.detections import Detection, integer_id, unit_score
 from spdpose.errors import InputError
@@ -108,9 +109,10 @@ class OnnxSegmenter:
                 "sha256": self.sha256, "categories": sorted(set(self.label_map.values()))}
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
-               ) -> list[Detection]:
-        """Detections of one image.
+               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
+               intrinsics: object = None) -> list[Detection]:
+        """Detections of one image (``depth_m`` and ``intrinsics`` are not used: this contract
+        sees colour only).
 
         Args:
             rgb: (H, W, 3) uint8 RGB.
@@ -143,25 +145,30 @@ class Segmenter(Protocol):
     default_score_threshold: float
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None
-               ) -> list[Detection]:
-        """Detections of one frame, best first."""
+               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
+               intrinsics: Intrinsics | None = None) -> list[Detection]:
+        """Detections of one frame, best first (``intrinsics``: the camera, for segmenters
+        whose second stage measures the instances).
+        """
 
     def info(self) -> dict:
         """Model identity for result documents."""
 
 
-def open_segmenter(path: str | Path, threads: int = 0) -> Segmenter:
+def open_segmenter(path: str | Path, threads: int = 0, *, use_classifier: bool = True
+                   ) -> Segmenter:
     """Open a segmenter file of either contract: the image-only instance segmenter
     (:class:`OnnxSegmenter`, e.g. an exported Mask R-CNN) or the light RGB-D one
-    (:class:`spdpose.rgbd_segmenter.RgbdSegmenter`).
+    (:class:`spdpose.rgbd_segmenter.RgbdSegmenter`, with the instance classifier its metadata
+    names unless ``use_classifier`` is False).
     """
     from spdpose import rgbd_segmenter
 
     opened = open_model(path, (SEGMENTER_KIND, rgbd_segmenter.KIND), "a segmenter",
                         threads=threads)
     if opened.metadata.get("spdpose.kind") == rgbd_segmenter.KIND:
-        return rgbd_segmenter.RgbdSegmenter(opened)
+        return rgbd_segmenter.RgbdSegmenter(opened, threads=threads,
+                                            use_classifier=use_classifier)
     return OnnxSegmenter(opened.path, opened=opened)
 
 

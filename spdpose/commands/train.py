@@ -31,6 +31,30 @@ def _interruptible(console, checkpoint: Path) -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+# Options every training command shares (Typer reads them from the defaults).
+_CHECKPOINT = typer.Option(None, "--checkpoint", help="Resume from and save to this file "
+                           "(default: the output with .pt).")
+_MAX_MINUTES = typer.Option(None, "--max-minutes", help="Stop (checkpoint and export) after "
+                            "this long; rerun to continue.")
+_THREADS = typer.Option(0, "--threads", help="PyTorch threads (0: its default).")
+_SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
+_LOG = typer.Option(None, "--log", help="Append progress lines here.")
+
+
+def _stamped_log(console, log: Path | None):
+    """``say(line)``: the line with the seconds since now, to stderr and appended to ``log``."""
+    t0 = time.perf_counter()
+
+    def say(line: str) -> None:
+        stamped = f"{time.perf_counter() - t0:8.1f}s {line}"
+        console.print(stamped, markup=False)
+        if log is not None:
+            with open(log, "a", encoding="utf-8") as fh:
+                fh.write(stamped + "\n")
+
+    return say
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``train`` command group to the application."""
     train = typer.Typer(help="Train the project's own models (needs the 'train' extra).",
@@ -45,10 +69,10 @@ def register(app: typer.Typer) -> None:
         epochs: int = typer.Option(150, "--epochs", help="Passes over the collection."),
         batch: int = typer.Option(32, "--batch", help="Shapes per step."),
         lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate."),
-        seed: int = typer.Option(0, "--seed", help="Seed of initialisation and sampling."),
+        seed: int = _SEED,
         checkpoint: Path | None = typer.Option(
             None, "--checkpoint", help="Resume from and save to this file every epoch."),
-        log: Path | None = typer.Option(None, "--log", help="Append progress lines here."),
+        log: Path | None = _LOG,
     ) -> None:
         """Shape priors as in the paper: an autoencoder over the collection; each category's
         prior is the decoded mean latent code of its instances (1024 points).
@@ -63,14 +87,7 @@ def register(app: typer.Typer) -> None:
 
             if epochs < 1 or batch < 1:
                 raise InputError("--epochs/--batch", "must be at least 1")
-            t0 = time.perf_counter()
-
-            def say(line: str) -> None:
-                stamped = f"{time.perf_counter() - t0:8.1f}s {line}"
-                console.print(stamped, markup=False)
-                if log is not None:
-                    with open(log, "a", encoding="utf-8") as fh:
-                        fh.write(stamped + "\n")
+            say = _stamped_log(console, log)
 
             report = train_priors(shapes, output, epochs=epochs, batch=batch, lr=lr, seed=seed,
                                   checkpoint=checkpoint, log=say)
@@ -86,9 +103,7 @@ def register(app: typer.Typer) -> None:
                                           "--model-points 1024`."),
         priors: Path = typer.Option(..., "--priors", help="Shape priors .npy (6, 1024, 3)."),
         output: Path = typer.Option(..., "--output", "-o", help="DeformNet .onnx to write."),
-        checkpoint: Path | None = typer.Option(
-            None, "--checkpoint", help="Resume from and save to this file (default: the "
-            "output with .pt)."),
+        checkpoint: Path | None = _CHECKPOINT,
         cache: Path | None = typer.Option(
             None, "--cache", help="Folder for the pre-processed instances (default: "
             "<first scene folder>/.deformnet-cache)."),
@@ -97,13 +112,11 @@ def register(app: typer.Typer) -> None:
         lr: float = typer.Option(1e-3, "--lr", help="Peak Adam learning rate (cosine decay)."),
         train_points: int = typer.Option(1024, "--train-points",
                                          help="Observed points per instance during training."),
-        max_minutes: float | None = typer.Option(
-            None, "--max-minutes", help="Stop (checkpoint and export) after this long; rerun "
-            "to continue."),
-        threads: int = typer.Option(0, "--threads", help="PyTorch threads (0: its default)."),
+        max_minutes: float | None = _MAX_MINUTES,
+        threads: int = _THREADS,
         workers: int = typer.Option(2, "--workers", help="Processes cutting the instances."),
-        seed: int = typer.Option(0, "--seed", help="Seed of initialisation and sampling."),
-        log: Path | None = typer.Option(None, "--log", help="Append progress lines here."),
+        seed: int = _SEED,
+        log: Path | None = _LOG,
     ) -> None:
         """The light DeformNet (about 1.5 GFLOP per instance), trained with the paper's four
         losses on synthetic scenes; resumable; exported to ONNX with the priors inside.
@@ -133,14 +146,7 @@ def register(app: typer.Typer) -> None:
                     raise InputError(folder, "not a folder of synthetic scenes")
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
-            t0 = time.perf_counter()
-
-            def say(line: str) -> None:
-                stamped = f"{time.perf_counter() - t0:8.1f}s {line}"
-                console.print(stamped, markup=False)
-                if log is not None:
-                    with open(log, "a", encoding="utf-8") as fh:
-                        fh.write(stamped + "\n")
+            say = _stamped_log(console, log)
 
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
                                         crop_size=LITE_CROP, seed=seed, workers=workers, log=say)
@@ -169,25 +175,21 @@ def register(app: typer.Typer) -> None:
     def segmenter(
         data: list[Path] = typer.Argument(..., help="Scene folders from `spdpose synth`."),
         output: Path = typer.Option(..., "--output", "-o", help="Segmenter .onnx to write."),
-        checkpoint: Path | None = typer.Option(
-            None, "--checkpoint", help="Resume from and save to this file (default: the "
-            "output with .pt)."),
+        checkpoint: Path | None = _CHECKPOINT,
         cache: Path | None = typer.Option(
             None, "--cache", help="Folder for the resized frames (default: <first scene "
             "folder>/.segmenter-cache)."),
         steps: int = typer.Option(2000, "--steps", help="Total optimiser steps of the run."),
         batch: int = typer.Option(8, "--batch", help="Frames per step."),
         lr: float = typer.Option(2e-3, "--lr", help="Peak Adam learning rate (cosine decay)."),
-        max_minutes: float | None = typer.Option(
-            None, "--max-minutes", help="Stop (checkpoint and export) after this long; rerun "
-            "to continue."),
-        threads: int = typer.Option(0, "--threads", help="PyTorch threads (0: its default)."),
+        max_minutes: float | None = _MAX_MINUTES,
+        threads: int = _THREADS,
         workers: int = typer.Option(2, "--workers", help="Processes resizing the frames."),
-        seed: int = typer.Option(0, "--seed", help="Seed of initialisation and sampling."),
+        seed: int = _SEED,
         class_balance: float = typer.Option(
             0.0, "--class-balance", help="Weigh the category loss by each class's pixel "
             "frequency to this negative power (0: unweighted; 0.5: inverse square root)."),
-        log: Path | None = typer.Option(None, "--log", help="Append progress lines here."),
+        log: Path | None = _LOG,
     ) -> None:
         """The light RGB-D segmenter (categories + instance boundaries per pixel at half
         resolution), trained on synthetic scenes and exported to ONNX.
@@ -213,14 +215,7 @@ def register(app: typer.Typer) -> None:
             for folder in data:
                 if not folder.is_dir():
                     raise InputError(folder, "not a folder of synthetic scenes")
-            t0 = time.perf_counter()
-
-            def say(line: str) -> None:
-                stamped = f"{time.perf_counter() - t0:8.1f}s {line}"
-                console.print(stamped, markup=False)
-                if log is not None:
-                    with open(log, "a", encoding="utf-8") as fh:
-                        fh.write(stamped + "\n")
+            say = _stamped_log(console, log)
 
             spec = RgbdInputSpec()
             frames = build_frames(list(data), cache or data[0] / ".segmenter-cache", spec,
@@ -241,3 +236,91 @@ def register(app: typer.Typer) -> None:
                                     training={**state, "frames": len(frames.rgb),
                                               "class_balance": class_balance})
             say(f"wrote {output} (verified against PyTorch: {diff:.2g})")
+
+    @train.command("classifier")
+    def classifier(
+        data: list[Path] = typer.Argument(..., help="Scene folders from `spdpose synth "
+                                          "--model-points 1024`."),
+        output: Path = typer.Option(..., "--output", "-o", help="Classifier .onnx to write."),
+        checkpoint: Path | None = _CHECKPOINT,
+        cache: Path | None = typer.Option(
+            None, "--cache", help="Folder for the pre-processed instances: the same cut as "
+            "`train deformnet` (default: <first scene folder>/.deformnet-cache)."),
+        valid: Path | None = typer.Option(
+            None, "--valid", help="Scene folder made with another seed: its accuracy and "
+            "confusion are logged at the end (cached in <it>/.deformnet-cache)."),
+        steps: int = typer.Option(4000, "--steps", help="Total optimiser steps of the run."),
+        batch: int = typer.Option(64, "--batch", help="Instances per step."),
+        lr: float = typer.Option(1e-3, "--lr", help="Peak AdamW learning rate (cosine decay)."),
+        max_minutes: float | None = _MAX_MINUTES,
+        threads: int = _THREADS,
+        workers: int = typer.Option(2, "--workers", help="Processes cutting the instances."),
+        seed: int = _SEED,
+        attach_to: Path | None = typer.Option(
+            None, "--attach-to", help="An RGB-D segmenter in the output's folder: name the "
+            "classifier in its metadata, so that it classifies that segmenter's instances."),
+        log: Path | None = _LOG,
+    ) -> None:
+        """The light instance classifier (the category of each instance the RGB-D segmenter
+        finds, from its crop, silhouette, depth and metric extent), trained on synthetic scenes
+        and exported to ONNX.
+        """
+        console = stderr_console()
+        with user_errors(console):
+            from spdpose.errors import InputError
+            from spdpose.train import require_torch
+
+            require_torch()
+            from spdpose.categories import CATEGORIES
+            from spdpose.instance_classifier import ClassifierSpec
+            from spdpose.train.classifier import (
+                ClassifierSettings,
+                accuracy,
+                export_classifier,
+                train_classifier,
+            )
+            from spdpose.train.deformnet_data import build_instances
+
+            if steps < 1 or batch < 1:
+                raise InputError("--steps/--batch", "must be at least 1")
+            for folder in [*data, *([valid] if valid is not None else [])]:
+                if not folder.is_dir():
+                    raise InputError(folder, "not a folder of synthetic scenes")
+            if attach_to is not None:
+                from spdpose.onnx_session import open_model
+                from spdpose.rgbd_segmenter import KIND
+
+                open_model(attach_to, KIND, "an RGB-D segmenter")  # refused before training
+                if attach_to.resolve().parent != output.resolve().parent:
+                    raise InputError(attach_to, f"must be in the folder of {output}")
+            say = _stamped_log(console, log)
+            spec = ClassifierSpec()
+            instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
+                                        crop_size=spec.crop_size, seed=seed, workers=workers,
+                                        log=say)
+            say(f"{len(instances)} training instances from {len(data)} folder(s)")
+            settings = ClassifierSettings(steps=steps, batch=batch, lr=lr, seed=seed)
+            ckpt = checkpoint or output.with_suffix(".pt")
+            with _interruptible(console, ckpt):
+                net, state = train_classifier(
+                    instances, ckpt, spec, settings=settings, threads=threads, log=say,
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0)
+            say(f"stopped at step {state['step']}: {state['samples']} instances seen, "
+                f"{state['seconds']:.0f} s of training in all")
+            training = {**state, "instances": len(instances)}
+            if valid is not None:
+                held = build_instances([valid], valid / ".deformnet-cache",
+                                       crop_size=spec.crop_size, seed=seed, workers=workers,
+                                       log=say)
+                acc, confusion = accuracy(net, held, spec)
+                training["valid_accuracy"] = round(acc, 4)
+                say(f"validation ({valid}, {len(held)} instances): accuracy {acc:.3f}")
+                for cat, row in zip(CATEGORIES, confusion, strict=True):
+                    say(f"  {cat:>7} -> " + " ".join(f"{int(v):4d}" for v in row))
+            diff = export_classifier(net, output, spec, name=output.stem, training=training)
+            say(f"wrote {output} (verified against PyTorch: {diff:.2g})")
+            if attach_to is not None:
+                from spdpose.rgbd_segmenter import attach_classifier
+
+                attach_classifier(attach_to, output)
+                say(f"{attach_to} now classifies its instances with {output.name}")

@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -27,7 +25,6 @@ from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
 from spdpose.images import read_depth, read_rgb
 from spdpose.nocs_files import read_instance_mask
-from spdpose.outputs import umask_mode
 from spdpose.rgbd_segmenter import (
     CONTRACT_VERSION,
     INPUT_NAME,
@@ -37,7 +34,9 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
+from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import map_frames, scene_stems
+from spdpose.train.onnx_export import export_verified
 
 CACHE_VERSION = 1
 
@@ -256,24 +255,8 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
     torch.manual_seed(settings.seed)
     net = RgbdSegNet(len(CATEGORIES))
     opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
-    state = {"step": 0, "samples": 0, "seconds": 0.0}
-    if checkpoint.is_file():
-        saved = torch.load(checkpoint, weights_only=True)
-        net.load_state_dict(saved["model"])
-        opt.load_state_dict(saved["optimizer"])
-        state = dict(saved["state"])
-    t0 = last = mark = time.perf_counter()
-
-    def save() -> None:
-        nonlocal mark
-        now = time.perf_counter()
-        state["seconds"] += now - mark
-        mark = now
-        tmp = checkpoint.with_name(checkpoint.name + ".part")
-        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "state": state,
-                    "settings": asdict(settings), "spec": asdict(spec)}, tmp)
-        tmp.replace(checkpoint)
-
+    ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec)})
+    state = ckpt.state
     weight = None
     if settings.class_balance:
         weight = torch.from_numpy(class_weights(frames.classes, len(CATEGORIES) + 1,
@@ -281,45 +264,36 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
         if log is not None:
             log("class weights " + " ".join(f"{w:.3f}" for w in weight.tolist()))
     net.train()
-    running = [0.0, 0.0]
-    logged_step = state["step"]  # a resumed run's first line covers fewer than 25 steps
-    try:
-        while state["step"] < settings.steps:
-            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
-                break
-            rng = np.random.default_rng([settings.seed, state["step"]])
-            idx = rng.choice(len(frames.rgb), size=settings.batch, replace=False)
-            x, cls_t, bnd_t, wt = make_seg_batch(frames, idx, spec, settings, rng)
-            t = min(state["step"] / settings.steps, 1.0)
-            for group in opt.param_groups:
-                group["lr"] = settings.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
-            cls_logits, bnd_logits = net(x)
-            loss_cls = F.cross_entropy(cls_logits, cls_t, weight=weight, ignore_index=-1)
-            per = F.binary_cross_entropy_with_logits(
-                bnd_logits[:, 0], bnd_t, reduction="none",
-                pos_weight=torch.tensor(settings.boundary_pos_weight))
-            loss_bnd = (per * wt).sum() / wt.sum()
-            loss = loss_cls + settings.boundary_weight * loss_bnd
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            state["step"] += 1
-            state["samples"] += len(idx)
-            running[0] += loss_cls.item()
-            running[1] += loss_bnd.item()
-            if log is not None and state["step"] % 25 == 0:
-                n = state["step"] - logged_step
-                log(f"step {state['step']}/{settings.steps} classes {running[0] / n:.4f} "
-                    f"boundary {running[1] / n:.4f}")
-                running = [0.0, 0.0]
-                logged_step = state["step"]
-            if time.perf_counter() - last > save_every_s:
-                save()
-                last = time.perf_counter()
-    except KeyboardInterrupt:
-        save()  # an interrupted run loses nothing: rerun to continue
-        raise
-    save()
+    running = [0.0, 0.0, state["step"]]  # loss sums, step of the last log line
+
+    def step() -> None:
+        rng = np.random.default_rng([settings.seed, state["step"]])
+        idx = rng.choice(len(frames.rgb), size=settings.batch, replace=False)
+        x, cls_t, bnd_t, wt = make_seg_batch(frames, idx, spec, settings, rng)
+        t = min(state["step"] / settings.steps, 1.0)
+        for group in opt.param_groups:
+            group["lr"] = settings.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
+        cls_logits, bnd_logits = net(x)
+        loss_cls = F.cross_entropy(cls_logits, cls_t, weight=weight, ignore_index=-1)
+        per = F.binary_cross_entropy_with_logits(
+            bnd_logits[:, 0], bnd_t, reduction="none",
+            pos_weight=torch.tensor(settings.boundary_pos_weight))
+        loss_bnd = (per * wt).sum() / wt.sum()
+        loss = loss_cls + settings.boundary_weight * loss_bnd
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        state["step"] += 1
+        state["samples"] += len(idx)
+        running[0] += loss_cls.item()
+        running[1] += loss_bnd.item()
+        if log is not None and state["step"] % 25 == 0:
+            n = state["step"] - running[2]
+            log(f"step {state['step']}/{settings.steps} classes {running[0] / n:.4f} "
+                f"boundary {running[1] / n:.4f}")
+            running[:] = [0.0, 0.0, state["step"]]
+
+    run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
     return net, state
 
 
@@ -328,49 +302,17 @@ def export_segmenter(net: RgbdSegNet, out: Path, spec: RgbdInputSpec, *, name: s
     """Export to ONNX with the contract metadata (dynamic h, w), verify against PyTorch on a
     frame-sized input, and move into place; returns the largest difference.
     """
-    import onnx
-    import onnxruntime as ort
-
-    net = net.eval()
-    x = torch.from_numpy(np.random.default_rng(0).normal(0, 1, (1, 5, 240, 320)).astype(np.float32))
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",
-                                    dir=out.parent if out.parent.exists() else None)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        with torch.no_grad():
-            torch.onnx.export(net, (x,), str(tmp), input_names=[INPUT_NAME],
-                              output_names=list(OUTPUT_NAMES),
-                              dynamic_axes={INPUT_NAME: {2: "h", 3: "w"},
-                                            OUTPUT_NAMES[0]: {2: "h", 3: "w"},
-                                            OUTPUT_NAMES[1]: {2: "h", 3: "w"}},
-                              opset_version=17, dynamo=False)
-        model = onnx.load(str(tmp))
-        meta = {"spdpose.kind": KIND, "spdpose.contract": str(CONTRACT_VERSION),
-                "spdpose.name": name, "spdpose.categories": json.dumps(list(CATEGORIES)),
-                "spdpose.input_scale": repr(spec.input_scale), "spdpose.stride": str(spec.stride),
-                "spdpose.depth_unit_m": repr(spec.depth_unit_m), "spdpose.min_area": str(min_area),
-                "spdpose.description": "light RGB-D segmenter trained by spdpose on synthetic "
-                "scenes"}
-        if training is not None:
-            meta["spdpose.training"] = json.dumps(training)
-        del model.metadata_props[:]
-        for k, v in meta.items():
-            model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
-        onnx.save(model, str(tmp))
-        check = torch.from_numpy(
-            np.random.default_rng(1).normal(0, 1, (1, 5, 192, 256)).astype(np.float32))
-        with torch.no_grad():
-            ref = [t.numpy() for t in net(check)]
-        sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
-        got = sess.run(list(OUTPUT_NAMES), {INPUT_NAME: check.numpy()})
-        diff = max(float(np.abs(a - b).max()) for a, b in zip(got, ref, strict=True))
-        if diff > 1e-3:
-            raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
-                             f"{diff:.3g}")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return diff
+    meta = {"spdpose.kind": KIND, "spdpose.contract": str(CONTRACT_VERSION),
+            "spdpose.name": name, "spdpose.categories": json.dumps(list(CATEGORIES)),
+            "spdpose.input_scale": repr(spec.input_scale), "spdpose.stride": str(spec.stride),
+            "spdpose.depth_unit_m": repr(spec.depth_unit_m), "spdpose.min_area": str(min_area),
+            "spdpose.description": "light RGB-D segmenter trained by spdpose on synthetic "
+            "scenes"}
+    if training is not None:
+        meta["spdpose.training"] = json.dumps(training)
+    hw = {2: "h", 3: "w"}
+    return export_verified(
+        net, out, (np.random.default_rng(0).normal(0, 1, (1, 5, 240, 320)).astype(np.float32),),
+        (np.random.default_rng(1).normal(0, 1, (1, 5, 192, 256)).astype(np.float32),),
+        input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES),
+        dynamic_axes={INPUT_NAME: hw, OUTPUT_NAMES[0]: hw, OUTPUT_NAMES[1]: hw}, metadata=meta)

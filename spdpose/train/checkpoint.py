@@ -1,0 +1,64 @@
+"""A training run's checkpoint and step loop, shared by the segmenter's and the classifier's
+trainers: resumed when the file exists, saved atomically every few minutes, at the end and on
+an interrupt, with the run's training seconds summed over all its sessions.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+
+class Checkpoint:
+    """Model, optimiser and ``state`` (``step``, ``samples``, ``seconds``) of one run.
+
+    Args:
+        path: resumed from when it exists; written as ``<path>.part``, then renamed.
+        net, opt: the network and its optimiser (loaded in place on resume).
+        extra: saved beside them (settings, input spec), not read back.
+    """
+
+    def __init__(self, path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer,
+                 extra: dict):
+        self.path, self.net, self.opt, self.extra = path, net, opt, extra
+        self.state: dict = {"step": 0, "samples": 0, "seconds": 0.0}
+        if path.is_file():
+            saved = torch.load(path, weights_only=True)
+            net.load_state_dict(saved["model"])
+            opt.load_state_dict(saved["optimizer"])
+            self.state = dict(saved["state"])
+        self._mark = time.perf_counter()
+
+    def save(self) -> None:
+        """Write the checkpoint, adding the seconds since the last save to the state."""
+        now = time.perf_counter()
+        self.state["seconds"] += now - self._mark
+        self._mark = now
+        tmp = self.path.with_name(self.path.name + ".part")
+        torch.save({"model": self.net.state_dict(), "optimizer": self.opt.state_dict(),
+                    "state": self.state, **self.extra}, tmp)
+        tmp.replace(self.path)
+
+
+def run_steps(ckpt: Checkpoint, steps: int, step: Callable[[], None], *,
+              max_seconds: float | None = None, save_every_s: float = 300.0) -> None:
+    """Call ``step()`` (which advances ``ckpt.state["step"]``) until ``steps`` or
+    ``max_seconds`` of this call, saving every ``save_every_s``, at the end, and on Ctrl-C or
+    SIGTERM (re-raised: an interrupted run loses nothing, rerun to continue).
+    """
+    t0 = last = time.perf_counter()
+    try:
+        while ckpt.state["step"] < steps:
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                break
+            step()
+            if time.perf_counter() - last > save_every_s:
+                ckpt.save()
+                last = time.perf_counter()
+    except KeyboardInterrupt:
+        ckpt.save()
+        raise
+    ckpt.save()

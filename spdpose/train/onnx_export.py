@@ -1,0 +1,64 @@
+"""Export of a small network to a self-describing ONNX file, verified against PyTorch before it
+replaces the output (the segmenter's and the instance classifier's exports).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from spdpose.errors import InputError
+from spdpose.outputs import umask_mode
+
+#: Largest difference between onnxruntime and PyTorch that a verified export allows.
+VERIFY_TOLERANCE = 1e-3
+
+
+def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, ...],
+                    check: tuple[np.ndarray, ...], *, input_names: list[str],
+                    output_names: list[str], dynamic_axes: dict, metadata: dict[str, str]
+                    ) -> float:
+    """Trace ``net`` on ``example`` (opset 17), write ``metadata`` into the file, compare
+    onnxruntime with PyTorch on ``check`` (other shapes than the example's, to exercise the
+    dynamic axes) and move the file into place; returns the largest difference.
+
+    Raises:
+        InputError: the two differ by more than VERIFY_TOLERANCE (nothing is written).
+    """
+    import onnx
+    import onnxruntime as ort
+
+    net = net.eval()
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",
+                                    dir=out.parent if out.parent.exists() else None)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        with torch.no_grad():
+            torch.onnx.export(net, tuple(torch.from_numpy(a) for a in example), str(tmp),
+                              input_names=input_names, output_names=output_names,
+                              dynamic_axes=dynamic_axes, opset_version=17, dynamo=False)
+        model = onnx.load(str(tmp))
+        del model.metadata_props[:]
+        for k, v in metadata.items():
+            model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+        onnx.save(model, str(tmp))
+        with torch.no_grad():
+            ref = net(*(torch.from_numpy(a) for a in check))
+        ref = [t.numpy() for t in (ref if isinstance(ref, tuple | list) else (ref,))]
+        sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+        got = sess.run(output_names, dict(zip(input_names, check, strict=True)))
+        diff = max(float(np.abs(a - b).max()) for a, b in zip(got, ref, strict=True))
+        if diff > VERIFY_TOLERANCE:
+            raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
+                             f"{diff:.3g}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.chmod(tmp, umask_mode())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return diff
