@@ -8,7 +8,8 @@
 # OUT_DIR/heldout, made with a seed the training never saw (99; the bundled models were trained
 # on seeds from 11 up, see the model card). Writes, under OUT_DIR:
 #   gt_masks/              predictions with the ground-truth masks (PLY in the NOCS frame)
-#   seg_<thr>/             predictions with the bundled segmenter at --score-threshold <thr> (0.5, 0.4)
+#   seg_<thr>/             predictions with the bundled segmenter at its own threshold (default)
+#                          and at --score-threshold <thr> (THRESHOLDS, default "default 0.5 0.4")
 #   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU (fixed: with --errors)
 #   chamfer.json           reconstruction and prior Chamfer distances (the paper's Table 3)
 set -euo pipefail
@@ -30,9 +31,12 @@ echo "start $(date -u +%H:%M:%S) load $(cut -d' ' -f1-3 /proc/loadavg)"
 score gt_masks
 "$bin/python" benchmarks/eval_reconstruction.py "$out/gt_masks" "$data" --model "$model" \
   --json "$out/chamfer.json"
-for thr in 0.5 0.4; do  # 0.5: the bundled segmenter's default (and the reference's), 0.4: its previous one
+# default: the segmenter file's own threshold (spdpose.score_threshold); 0.5: the reference's
+# and the bundled segmenter's own before it had an instance classifier; 0.4: its earlier one
+for thr in ${THRESHOLDS:-default 0.5 0.4}; do
+  if [ "$thr" = default ]; then flag=(); else flag=(--score-threshold "$thr"); fi
   "$bin/spdpose" batch "$data" -o "$out/seg_$thr" -m "$model" --segmenter "$seg" \
-    --score-threshold "$thr" --no-ply -q
+    "${flag[@]}" --no-ply -q
   score "seg_$thr"
 done
 echo "end $(date -u +%H:%M:%S)"

@@ -40,7 +40,11 @@ def test_bundled_segmenter_is_the_rgbd_one():
     seg = open_segmenter(path)
     assert isinstance(seg, RgbdSegmenter) and seg.categories == list(CATEGORIES)
     assert seg.spec.input_scale == 0.5 and seg.spec.stride == 16
-    assert {p.name for p in bundled_models()} == {"deformnet_lite.onnx", "segmenter_lite.onnx"}
+    # its second stage, the bundled instance classifier beside it
+    assert seg.classifier is not None and seg.classifier.path.name == "classifier_lite.onnx"
+    assert seg.classifier.categories == list(CATEGORIES)
+    assert {p.name for p in bundled_models()} == {"deformnet_lite.onnx", "segmenter_lite.onnx",
+                                                  "classifier_lite.onnx"}
 
 
 def test_predict_with_no_model_flags_uses_both(tmp_path):
@@ -54,6 +58,7 @@ def test_predict_with_no_model_flags_uses_both(tmp_path):
     jsonschema.validate(doc, schema)
     assert doc["model"]["name"] == "deformnet_lite"
     assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+    assert doc["inputs"]["segmenter"]["classifier"]["name"] == "classifier_lite"
     # the bundled segmenter's own threshold (chosen on seed-98 frames, models/README.md), read
     # here straight from the file's metadata
     import onnxruntime as ort
@@ -83,7 +88,8 @@ def test_models_command_lists_the_bundled_files():
     res = run_cli("models", "--json")
     assert res.exit_code == 0
     kinds = {d["path"].rsplit("/", 1)[-1]: d["kind"] for d in json.loads(res.stdout)}
-    assert kinds == {"deformnet_lite.onnx": "deformnet", "segmenter_lite.onnx": "segmenter-rgbd"}
+    assert kinds == {"deformnet_lite.onnx": "deformnet", "segmenter_lite.onnx": "segmenter-rgbd",
+                     "classifier_lite.onnx": "instance-classifier"}
 
 
 def test_batch_detects_frames_without_masks_with_the_bundled_segmenter(tmp_path):
@@ -149,3 +155,47 @@ def test_bundled_segmenter_is_the_committed_checkpoint():
     got = seg._session.run(None, {seg._session.get_inputs()[0].name: x})
     assert np.abs(got[0] - cls.numpy()).max() < 1e-4
     assert np.abs(got[1] - bnd.numpy()).max() < 1e-4
+
+
+def test_bundled_classifier_is_the_committed_checkpoint(tmp_path):
+    """The bundled classifier computes what its committed checkpoint computes in PyTorch, on the
+    example frame's labelled instances, and gives each its labelled category.
+    """
+    torch = _torch_or_skip()
+    from spdpose.camera import load_intrinsics
+    from spdpose.images import read_depth, read_rgb
+    from spdpose.instance_classifier import instance_inputs
+    from spdpose.nocs_files import read_instance_mask
+    from spdpose.preprocess import mask_bbox
+    from spdpose.train.classifier import InstanceClassifierNet
+
+    saved = torch.load(ROOT / "models/checkpoints/classifier_lite.pt", weights_only=True)
+    clf = open_segmenter(default_segmenter()).classifier
+    meta = clf._session.get_modelmeta().custom_metadata_map
+    assert json.loads(meta["spdpose.training"])["step"] == saved["state"]["step"]
+    net = InstanceClassifierNet(len(CATEGORIES))
+    net.load_state_dict(saved["model"])
+    net.eval()
+    # The example frame's masks: the generator makes the same frame again (README there).
+    res = run_cli("synth", tmp_path, "--start", "7", "--frames", "1", "--seed", "2028", "-q")
+    assert res.exit_code == 0, res.stderr
+    rgb = read_rgb(FRAME / "0007_color.png")
+    assert np.array_equal(read_rgb(tmp_path / "0007_color.png"), rgb)
+    depth = read_depth(FRAME / "0007_depth.png").metres
+    ids = read_instance_mask(tmp_path / "0007_mask.png")
+    intr = load_intrinsics(FRAME / "intrinsics.json")
+    label = json.loads((FRAME / "0007_label.json").read_text())
+    images, shapes, truth = [], [], []
+    for inst in label["instances"]:
+        mask = ids == inst["instance_id"]
+        encoded = instance_inputs(rgb, depth, mask, mask_bbox(mask), intr, clf.spec)
+        if encoded is not None:
+            images.append(encoded[0])
+            shapes.append(encoded[1])
+            truth.append(inst["category"])
+    images, shapes = np.stack(images), np.stack(shapes)
+    with torch.no_grad():
+        ref = torch.softmax(net(torch.from_numpy(images), torch.from_numpy(shapes)), 1).numpy()
+    prob = clf.probabilities(images, shapes)
+    assert np.abs(prob - ref).max() < 1e-4
+    assert [CATEGORIES[i] for i in prob.argmax(axis=1)] == truth

@@ -550,6 +550,35 @@ def _(f, tmp):
                "spdpose", args=[f["rgb"], f["depth"], "--model", path])
 
 
+def _segmenter_naming(tmp: Path, classifier: str) -> Path:
+    """A copy of the bundled RGB-D segmenter whose metadata names ``classifier``."""
+    import shutil
+
+    from spdpose.model_info import set_model_metadata
+    from spdpose.models import default_segmenter
+
+    path = tmp / "seg.onnx"
+    shutil.copy(default_segmenter(), path)
+    set_model_metadata(path, {"spdpose.classifier": classifier})
+    return path
+
+
+@case("segmenter classifier missing", "RGB-D segmenter naming a classifier not beside it")
+def _(f, tmp):
+    model = build_tiny_deformnet(tmp / "tiny.onnx")
+    path = _segmenter_naming(tmp, "cls.onnx")
+    return Bad(path, "its instance classifier cls.onnx is missing beside it",
+               args=[f["rgb"], f["depth"], "--model", model, "--segmenter", path])
+
+
+@case("segmenter classifier elsewhere", "RGB-D segmenter naming '../cls.onnx'")
+def _(f, tmp):
+    model = build_tiny_deformnet(tmp / "tiny.onnx")
+    path = _segmenter_naming(tmp, "../cls.onnx")
+    return Bad(path, "spdpose.classifier must be a file name beside it, not '../cls.onnx'",
+               args=[f["rgb"], f["depth"], "--model", model, "--segmenter", path])
+
+
 @case("segmenter unknown category", "segmenter label map naming 'teapot'")
 def _(f, tmp):
     model = build_tiny_deformnet(tmp / "tiny.onnx")
