@@ -35,14 +35,7 @@ from spdpose.categories import CATEGORIES
 from spdpose.detections import Detection
 from spdpose.errors import InputError
 from spdpose.onnx_session import OpenedModel
-from spdpose.preprocess import (
-    MIN_POINTS,
-    colour_crop,
-    crop_window,
-    remap_choose,
-    valid_indices,
-    window_points,
-)
+from spdpose.preprocess import prepare_instance
 
 KIND = "instance-classifier"
 CONTRACT_VERSION = 1
@@ -68,22 +61,6 @@ class ClassifierSpec:
     crop_size: int = 96
     n_pts: int = 1024
     depth_unit_m: float = 0.05
-
-
-def even_subset(choose: np.ndarray, n: int) -> np.ndarray:
-    """``n`` of the indices, evenly spaced in their order (a deterministic stand-in for the
-    random subset DeformNet samples); all of them repeated by wrapping when there are fewer.
-
-    Args:
-        choose: (K,) int, K >= 1.
-
-    Returns:
-        (n,) int64.
-    """
-    k = choose.shape[0]
-    if k > n:
-        return choose[(np.arange(n) * k) // n].astype(np.int64)
-    return np.pad(choose, (0, n - k), mode="wrap").astype(np.int64)
 
 
 def encode_instance(rgb_crop: np.ndarray, choose: np.ndarray, points: np.ndarray,
@@ -122,22 +99,19 @@ def instance_inputs(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray,
                     bbox: tuple[int, int, int, int], intrinsics: Intrinsics,
                     spec: ClassifierSpec, *, max_window: int = 440
                     ) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`encode_instance` of one detected instance of a frame; None with fewer than
-    MIN_POINTS valid pixels (DeformNet does not see it either).
+    """:func:`encode_instance` of one detected instance of a frame, from DeformNet's own
+    pre-processing with evenly spaced points; None with fewer than MIN_POINTS valid pixels
+    (DeformNet does not see it either).
 
     Args:
         rgb: (H, W, 3) uint8 RGB; depth_m: (H, W) metres (0 = missing); mask: (H, W) bool.
         bbox: (y1, x1, y2, x2), px.
     """
-    h, w = depth_m.shape
-    window = crop_window(bbox, h, w, max_size=max_window)
-    choose = valid_indices(mask, depth_m, window)
-    if choose.shape[0] < MIN_POINTS:
+    inst, _ = prepare_instance(rgb, depth_m, mask, bbox, intrinsics, None, n_pts=spec.n_pts,
+                               crop_size=spec.crop_size, max_window=max_window)
+    if inst is None:
         return None
-    sampled = even_subset(choose, spec.n_pts)
-    points = window_points(sampled, window, depth_m, intrinsics)
-    return encode_instance(colour_crop(rgb, window, spec.crop_size),
-                           remap_choose(sampled, window.size, spec.crop_size), points, spec)
+    return encode_instance(inst.rgb, inst.choose, inst.points, spec)
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:

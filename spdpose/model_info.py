@@ -149,12 +149,9 @@ def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:
     """Set ``metadata_props`` entries of an ONNX file (others kept; the file replaced
     atomically, so a reader never sees half of it).
     """
-    import os
-    import tempfile
-
     import onnx
 
-    from spdpose.outputs import umask_mode
+    from spdpose.outputs import write_files_atomically
 
     path = Path(path)
     model = onnx.load(str(path))
@@ -163,11 +160,4 @@ def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:
     model.metadata_props.extend(kept)
     for key, value in entries.items():
         model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
-    try:
-        onnx.save(model, tmp)
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    write_files_atomically(path.parent, {path.name: model.SerializeToString()})

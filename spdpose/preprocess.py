@@ -110,9 +110,12 @@ def valid_indices(mask: np.ndarray, depth_m: np.ndarray, window: Window) -> np.n
     return np.flatnonzero(valid).astype(np.int64)
 
 
-def sample_choose(choose: np.ndarray, n_pts: int, rng: np.random.Generator) -> np.ndarray:
+def sample_choose(choose: np.ndarray, n_pts: int, rng: np.random.Generator | None
+                  ) -> np.ndarray:
     """Exactly ``n_pts`` of the valid indices: a random subset in raster order when there are
-    more, the indices repeated by wrapping around (numpy 'wrap' padding) when there are fewer.
+    more (with ``rng`` None, evenly spaced instead: positions ``floor(i K / n_pts)``, the
+    instance classifier's deterministic rule), the indices repeated by wrapping around (numpy
+    'wrap' padding) when there are fewer.
 
     Args:
         choose: (K,) int64, K >= 1.
@@ -122,6 +125,8 @@ def sample_choose(choose: np.ndarray, n_pts: int, rng: np.random.Generator) -> n
     """
     k = choose.shape[0]
     if k > n_pts:
+        if rng is None:
+            return choose[(np.arange(n_pts) * k) // n_pts]
         keep = np.sort(rng.choice(k, size=n_pts, replace=False))
         return choose[keep]
     return np.pad(choose, (0, n_pts - k), mode="wrap")
@@ -198,7 +203,7 @@ def prepare_instance(
     mask: np.ndarray,
     bbox: tuple[int, int, int, int],
     intrinsics: Intrinsics,
-    rng: np.random.Generator,
+    rng: np.random.Generator | None,
     *,
     n_pts: int = 1024,
     crop_size: int = 192,
@@ -213,6 +218,7 @@ def prepare_instance(
         depth_m: (H, W) float, metres (0 = no depth).
         mask: (H, W) bool instance mask.
         bbox: (y1, x1, y2, x2) detection box, px.
+        rng: the point sampling's (:func:`sample_choose`; None: evenly spaced).
     """
     h, w = depth_m.shape
     window = crop_window(bbox, h, w, max_size=max_window)

@@ -246,10 +246,6 @@ class RgbdSegmenter:
         missing = [k for k in REQUIRED_METADATA if k not in meta]
         if missing:
             raise InputError(self.path, f"segmenter metadata lacks {', '.join(missing)}")
-        self.classifier: InstanceClassifier | None = None
-        if use_classifier and meta.get(CLASSIFIER_KEY):
-            self.classifier = load_classifier(companion_model(self.path, meta[CLASSIFIER_KEY]),
-                                              threads=threads)
         try:
             contract = int(meta["spdpose.contract"])
             self.categories: list[str] = [str(c) for c in json.loads(meta["spdpose.categories"])]
@@ -275,6 +271,11 @@ class RgbdSegmenter:
         self.name = meta.get("spdpose.name", self.path.stem)
         self.needs_depth = True
         self.default_score_threshold = score_threshold_from_metadata(meta, self.path)
+        # Opened last: a segmenter file that fails its own checks costs no second session.
+        self.classifier: InstanceClassifier | None = None
+        if use_classifier and meta.get(CLASSIFIER_KEY):
+            self.classifier = load_classifier(companion_model(self.path, meta[CLASSIFIER_KEY]),
+                                              threads=threads)
 
     def info(self) -> dict:
         """Model identity for result documents (with the instance classifier's, if any)."""
@@ -347,14 +348,22 @@ def attach_classifier(segmenter: str | Path, classifier: str | Path) -> None:
         InputError: either file is not of its kind, or they lie in different folders.
     """
     from spdpose.model_info import set_model_metadata
+
+    check_attachable(segmenter, classifier)
+    load_classifier(classifier)
+    set_model_metadata(segmenter, {CLASSIFIER_KEY: Path(classifier).name})
+
+
+def check_attachable(segmenter: str | Path, classifier: str | Path) -> None:
+    """``segmenter`` is an RGB-D segmenter file in the folder ``classifier`` is (or will be)
+    written to: what :func:`attach_classifier` needs of it, checkable before training.
+    """
     from spdpose.onnx_session import open_model
 
     segmenter, classifier = Path(segmenter), Path(classifier)
     open_model(segmenter, KIND, "an RGB-D segmenter")
-    load_classifier(classifier)
     if segmenter.resolve().parent != classifier.resolve().parent:
-        raise InputError(segmenter, f"the classifier {classifier} must be in the same folder")
-    set_model_metadata(segmenter, {CLASSIFIER_KEY: classifier.name})
+        raise InputError(segmenter, f"must be in the folder of {classifier}")
 
 
 def load_rgbd_segmenter(path: str | Path, threads: int = 0, *, use_classifier: bool = True

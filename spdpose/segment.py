@@ -110,7 +110,7 @@ class OnnxSegmenter:
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
                score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
-               intrinsics: object = None) -> list[Detection]:
+               intrinsics: Intrinsics | None = None) -> list[Detection]:
         """Detections of one image (``depth_m`` and ``intrinsics`` are not used: this contract
         sees colour only).
 

@@ -16,22 +16,21 @@ from spdpose.images import read_depth, read_rgb
 from spdpose.instance_classifier import (
     ClassifierSpec,
     encode_instance,
-    even_subset,
     instance_inputs,
     load_classifier,
     softmax,
 )
 from spdpose.nocs_files import read_instance_mask
-from spdpose.preprocess import crop_window, mask_bbox, valid_indices
+from spdpose.preprocess import crop_window, mask_bbox, sample_choose, valid_indices
 
 from .cli_runner import run_cli
 
 
-def test_even_subset_spreads_and_wraps():
+def test_evenly_spaced_sampling_spreads_and_wraps():
     choose = np.arange(100, 110)
-    assert even_subset(choose, 4).tolist() == [100, 102, 105, 107]  # floor(i * 10 / 4)
-    assert even_subset(choose[:3], 5).tolist() == [100, 101, 102, 100, 101]
-    assert even_subset(choose, 10).tolist() == choose.tolist()
+    assert sample_choose(choose, 4, None).tolist() == [100, 102, 105, 107]  # floor(i * 10 / 4)
+    assert sample_choose(choose[:3], 5, None).tolist() == [100, 101, 102, 100, 101]
+    assert sample_choose(choose, 10, None).tolist() == choose.tolist()
 
 
 def test_encode_instance_channels_and_extent_by_hand():

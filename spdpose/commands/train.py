@@ -287,12 +287,9 @@ def register(app: typer.Typer) -> None:
                 if not folder.is_dir():
                     raise InputError(folder, "not a folder of synthetic scenes")
             if attach_to is not None:
-                from spdpose.onnx_session import open_model
-                from spdpose.rgbd_segmenter import KIND
+                from spdpose.rgbd_segmenter import check_attachable
 
-                open_model(attach_to, KIND, "an RGB-D segmenter")  # refused before training
-                if attach_to.resolve().parent != output.resolve().parent:
-                    raise InputError(attach_to, f"must be in the folder of {output}")
+                check_attachable(attach_to, output)  # refused before training
             say = _stamped_log(console, log)
             spec = ClassifierSpec()
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",

@@ -29,7 +29,7 @@ from spdpose.instance_classifier import (
     ClassifierSpec,
     encode_instance,
 )
-from spdpose.preprocess import normalise_crop
+from spdpose.preprocess import normalise_crop, sample_choose
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.onnx_export import export_verified
@@ -74,22 +74,14 @@ class ClassifierSettings:
     seed: int = 0
 
 
-def random_subset(count: int, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` positions among ``count`` valid pixels: a random subset in raster order when there
-    are more, all of them repeated by wrapping when there are fewer (as at inference).
-    """
-    if count > n:
-        return np.sort(rng.choice(count, size=n, replace=False))
-    return np.pad(np.arange(count), (0, n - count), mode="wrap")
-
-
 def make_classifier_batch(data: InstanceSet, idx: np.ndarray, spec: ClassifierSpec,
                           rng: np.random.Generator, *, augment: bool = True,
                           colour_gain: float = 0.2):
     """Encoded instances (B, 5, S, S), extents (B, 3) and categories (B,) int64."""
     images, shapes = [], []
     for i in idx:
-        keep = random_subset(int(data.counts[i]), spec.n_pts, rng)
+        # a random subset of the distinct cached pixels, or all of them wrapped, as at inference
+        keep = sample_choose(np.arange(int(data.counts[i])), spec.n_pts, rng)
         crop = np.asarray(data.crops[i])
         if augment:
             gain = rng.uniform(1 - colour_gain, 1 + colour_gain)
