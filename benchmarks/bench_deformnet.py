@@ -24,19 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def matmul_gflops(n: int = 2048, repeats: int = 7) -> float:
-    """Median GFLOP/s of an n x n float32 matrix product (2 n^3 flops)."""
-    rng = np.random.default_rng(0)
-    a = rng.random((n, n), dtype=np.float32)
-    b = rng.random((n, n), dtype=np.float32)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    return 2 * n**3 / statistics.median(times) / 1e9
+from spdpose.bench import matmul_gflops
 
 
 def time_session(session, batch: int, runs: int) -> list[float]:
@@ -90,7 +78,7 @@ def main() -> None:  # noqa: D103
     t1: dict[str, list[float]] = {k: [] for k in sessions}
     t4: dict[str, list[float]] = {k: [] for k in sessions}
     for _ in range(3):
-        rates.append(matmul_gflops())
+        rates.append(matmul_gflops(2048, 7))
         for key, (session, _) in sessions.items():
             t1[key] += time_session(session, 1, args.runs)
             t4[key] += time_session(session, 4, max(2, args.runs // 2))

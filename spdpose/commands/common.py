@@ -1,4 +1,6 @@
-"""Helpers shared by the command modules: error reporting and the stderr console."""
+"""Helpers shared by the command modules: error reporting, the stderr console, and the options
+that ``predict`` and ``batch`` share.
+"""
 
 from __future__ import annotations
 
@@ -84,3 +86,29 @@ def check_sampling_options(seed: int, max_window: int) -> None:
         raise InputError("--seed", f"must be a non-negative integer, got {seed}")
     if max_window < MIN_WINDOW:  # a smaller window cannot hold MIN_POINTS pixels
         raise InputError("--max-window", f"must be at least {MIN_WINDOW} px, got {max_window}")
+
+
+# Options that predict and batch share (Typer builds each command its own click option from
+# the one OptionInfo).
+CAMERA_OPTION = typer.Option(None, "--camera", help="Preset: real275 or camera25.")
+FX_OPTION = typer.Option(None, "--fx", help="Focal length x, px.")
+FY_OPTION = typer.Option(None, "--fy", help="Focal length y, px.")
+CX_OPTION = typer.Option(None, "--cx", help="Principal point x, px.")
+CY_OPTION = typer.Option(None, "--cy", help="Principal point y, px.")
+DEPTH_SCALE_OPTION = typer.Option(
+    1000.0, "--depth-scale", help="Integer depth units per metre (1000: mm; TUM: 5000).")
+MODEL_OPTION = typer.Option(None, "--model", "-m", help="DeformNet ONNX file.")
+MAX_OBJECTS_OPTION = typer.Option(
+    None, "--max-objects", help="Keep at most this many detections, best first.")
+OVERLAY_OPTION = typer.Option(False, "--overlay", help="Also write <stem>_overlay.png.")
+PLY_OPTION = typer.Option(True, "--ply/--no-ply", help="Write PLY reconstructions.")
+PLY_FRAME_OPTION = typer.Option(
+    "nocs", "--ply-frame", help="PLY frame: nocs (model frame) or camera (posed, m).")
+DEVICE_OPTION = typer.Option(
+    "cpu", "--device", help="Where the DeformNet runs: cpu, or cuda (needs the "
+    "onnxruntime-gpu package).")
+MAX_WINDOW_OPTION = typer.Option(
+    440, "--max-window", help="Cap of the square crop window, px (reference: 440).")
+TIMINGS_OPTION = typer.Option(
+    True, "--timings/--no-timings",
+    help="Record per-stage times; --no-timings makes the JSON byte-identical across runs.")

@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from spdpose.camera import resolve_intrinsics
+from spdpose.commands import common
 from spdpose.commands.common import (
     check_output_and_detection_options,
     check_sampling_options,
@@ -44,13 +45,12 @@ def register(app: typer.Typer) -> None:
         intrinsics: Path | None = typer.Option(
             None, "--intrinsics", "-K", help="Intrinsics file: JSON {fx,fy,cx,cy}, Open3D "
             "camera JSON, or a 3x3 matrix (JSON, text or .npy)."),
-        camera: str | None = typer.Option(None, "--camera", help="Preset: real275 or camera25."),
-        fx: float | None = typer.Option(None, "--fx", help="Focal length x, px."),
-        fy: float | None = typer.Option(None, "--fy", help="Focal length y, px."),
-        cx: float | None = typer.Option(None, "--cx", help="Principal point x, px."),
-        cy: float | None = typer.Option(None, "--cy", help="Principal point y, px."),
-        depth_scale: float = typer.Option(
-            1000.0, "--depth-scale", help="Integer depth units per metre (1000: mm; TUM: 5000)."),
+        camera: str | None = common.CAMERA_OPTION,
+        fx: float | None = common.FX_OPTION,
+        fy: float | None = common.FY_OPTION,
+        cx: float | None = common.CX_OPTION,
+        cy: float | None = common.CY_OPTION,
+        depth_scale: float = common.DEPTH_SCALE_OPTION,
         masks: Path | None = typer.Option(
             None, "--masks", help="Instance-id PNG (NOCS: id in the red channel; 0/255 "
             "background). Default: NNNN_mask.png beside an NNNN_color.png."),
@@ -68,28 +68,21 @@ def register(app: typer.Typer) -> None:
             None, "--score-threshold", help="Minimum detection score (segmenter, detections). "
             "Default: the segmenter file's own (spdpose.score_threshold; 0.6 for the bundled "
             "one), else 0.5 as the reference."),
-        max_objects: int | None = typer.Option(
-            None, "--max-objects", help="Keep at most this many detections, best first."),
-        model: Path | None = typer.Option(None, "--model", "-m", help="DeformNet ONNX file."),
+        max_objects: int | None = common.MAX_OBJECTS_OPTION,
+        model: Path | None = common.MODEL_OPTION,
         nocs_map: Path | None = typer.Option(
             None, "--nocs-map", help="Align this NOCS coordinate PNG instead of running a "
             "network (the NOCS baseline's last stage; a debugging aid)."),
         output: str | None = typer.Option(
             None, "--output", "-o", help="Output folder, or '-' for the JSON document on stdout."),
-        overlay: bool = typer.Option(False, "--overlay", help="Also write <stem>_overlay.png."),
-        ply: bool = typer.Option(True, "--ply/--no-ply", help="Write PLY reconstructions."),
-        ply_frame: str = typer.Option(
-            "nocs", "--ply-frame", help="PLY frame: nocs (model frame) or camera (posed, m)."),
+        overlay: bool = common.OVERLAY_OPTION,
+        ply: bool = common.PLY_OPTION,
+        ply_frame: str = common.PLY_FRAME_OPTION,
         seed: int = typer.Option(0, "--seed", help="Seed of point sampling and RANSAC."),
         threads: int = typer.Option(0, "--threads", help="Network threads (0: all cores)."),
-        device: str = typer.Option(
-            "cpu", "--device", help="Where the DeformNet runs: cpu, or cuda (needs the "
-            "onnxruntime-gpu package)."),
-        max_window: int = typer.Option(
-            440, "--max-window", help="Cap of the square crop window, px (reference: 440)."),
-        timings: bool = typer.Option(
-            True, "--timings/--no-timings",
-            help="Record per-stage times; --no-timings makes the JSON byte-identical across runs."),
+        device: str = common.DEVICE_OPTION,
+        max_window: int = common.MAX_WINDOW_OPTION,
+        timings: bool = common.TIMINGS_OPTION,
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
     ) -> None:
         """Estimate pose, metric size and shape of every detected object in one RGB-D frame."""

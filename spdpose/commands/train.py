@@ -55,6 +55,15 @@ def _stamped_log(console, log: Path | None):
     return say
 
 
+def _check_scene_folders(folders: list[Path]) -> None:
+    """Refuse any path that is not a folder, before a long cut or training starts."""
+    from spdpose.errors import InputError
+
+    for folder in folders:
+        if not folder.is_dir():
+            raise InputError(folder, "not a folder of synthetic scenes")
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``train`` command group to the application."""
     train = typer.Typer(help="Train the project's own models (needs the 'train' extra).",
@@ -141,9 +150,7 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
                                  "(--train-points at least 32)")
-            for folder in data:
-                if not folder.is_dir():
-                    raise InputError(folder, "not a folder of synthetic scenes")
+            _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
             say = _stamped_log(console, log)
@@ -212,9 +219,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--steps/--batch", "must be at least 1")
             if not 0.0 <= class_balance <= 1.0:
                 raise InputError("--class-balance", f"must be in [0, 1], not {class_balance}")
-            for folder in data:
-                if not folder.is_dir():
-                    raise InputError(folder, "not a folder of synthetic scenes")
+            _check_scene_folders(list(data))
             say = _stamped_log(console, log)
 
             spec = RgbdInputSpec()
@@ -283,9 +288,7 @@ def register(app: typer.Typer) -> None:
 
             if steps < 1 or batch < 1:
                 raise InputError("--steps/--batch", "must be at least 1")
-            for folder in [*data, *([valid] if valid is not None else [])]:
-                if not folder.is_dir():
-                    raise InputError(folder, "not a folder of synthetic scenes")
+            _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
                 from spdpose.rgbd_segmenter import check_attachable
 

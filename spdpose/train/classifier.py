@@ -171,7 +171,7 @@ def export_classifier(net: InstanceClassifierNet, out: Path, spec: ClassifierSpe
     if training is not None:
         meta["spdpose.training"] = json.dumps(training)
     batch = {0: "batch"}
-    return export_verified(
+    return max(export_verified(
         net, out,
         (rng.normal(0, 1, (2, 5, s, s)).astype(np.float32),
          rng.uniform(0, 2, (2, 3)).astype(np.float32)),
@@ -179,4 +179,4 @@ def export_classifier(net: InstanceClassifierNet, out: Path, spec: ClassifierSpe
          rng.uniform(0, 2, (3, 3)).astype(np.float32)),
         input_names=list(INPUT_NAMES), output_names=[OUTPUT_NAME],
         dynamic_axes={INPUT_NAMES[0]: batch, INPUT_NAMES[1]: batch, OUTPUT_NAME: batch},
-        metadata=meta)
+        metadata=meta))

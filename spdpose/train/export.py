@@ -7,9 +7,6 @@ only, never arbitrary pickled objects.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +15,6 @@ import numpy as np
 from spdpose.categories import CATEGORIES
 from spdpose.deformnet import INPUT_NAMES, OUTPUT_NAMES, contract_metadata
 from spdpose.errors import InputError
-from spdpose.outputs import umask_mode
 from spdpose.train import require_torch
 
 #: Largest allowed difference between PyTorch and onnxruntime outputs after export.
@@ -123,61 +119,35 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
     """Export a DeformNet module, add the contract metadata, verify against PyTorch, and move
     the file into place only when it passes (|difference| <= VERIFY_TOLERANCE).
     """
-    torch = require_torch()
-    import onnx
-    import onnxruntime as ort
+    require_torch()
+    from spdpose.train.onnx_export import export_verified
 
     out = Path(out)
     net = net.eval()
     nv = priors.shape[1]
-    example = random_inputs(2, n_pts, crop_size, nv, len(categories))
-    tensors = tuple(torch.from_numpy(a) for a in example)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",
-                                    dir=out.parent if out.parent.exists() else None)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            # The TorchScript exporter warns about its own deprecation and about indexing
-            # patterns it handles correctly; the verification below is the real check.
-            warnings.simplefilter("ignore")
-            torch.onnx.export(
-                net, tensors, str(tmp), input_names=list(INPUT_NAMES),
-                output_names=list(OUTPUT_NAMES),
-                dynamic_axes={k: {0: "B"} for k in (*INPUT_NAMES, *OUTPUT_NAMES)},
-                opset_version=opset, dynamo=False)
-        model = onnx.load(str(tmp))
-        meta = contract_metadata(categories, priors, crop_size=crop_size, n_pts=n_pts, name=name,
-                                 description=description)
-        meta["spdpose.select_rows"] = "1" if getattr(net, "select_rows", False) else "0"
-        meta["spdpose.split_heads"] = ("1" if getattr(net, "select_rows", False)
-                                       and getattr(net, "split_heads", False) else "0")
-        meta.update(extra_metadata or {})
-        del model.metadata_props[:]
-        for k, v in meta.items():
-            model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
-        onnx.save(model, str(tmp))
-        # Verify on fresh inputs with a batch size other than the export's (dynamic batch).
-        check = random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1)
+    meta = contract_metadata(categories, priors, crop_size=crop_size, n_pts=n_pts, name=name,
+                             description=description)
+    selected = bool(getattr(net, "select_rows", False))
+    meta["spdpose.select_rows"] = "1" if selected else "0"
+    meta["spdpose.split_heads"] = "1" if selected and getattr(net, "split_heads", False) else "0"
+    meta.update(extra_metadata or {})
+
+    def literal(*tensors):
         # The reference is always the literal network (all rows, then the selection), so a
         # graph-level saving is checked against it too.
-        selected = getattr(net, "select_rows", False)
         net.select_rows = False
-        with torch.no_grad():
-            ref = [t.numpy() for t in net(*(torch.from_numpy(a) for a in check))]
-        net.select_rows = selected
-        session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
-        got = session.run(list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, check, strict=True)))
-        diff_a = float(np.abs(got[0] - ref[0]).max())
-        diff_d = float(np.abs(got[1] - ref[1]).max())
-        if max(diff_a, diff_d) > VERIFY_TOLERANCE:
-            raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
-                             f"{max(diff_a, diff_d):.3g} (> {VERIFY_TOLERANCE:g})")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+        try:
+            return net(*tensors)
+        finally:
+            net.select_rows = selected
+
+    # Verified on fresh inputs with a batch size other than the export's (dynamic batch).
+    diff_a, diff_d = export_verified(
+        net, out, random_inputs(2, n_pts, crop_size, nv, len(categories)),
+        random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1),
+        input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+        dynamic_axes={k: {0: "B"} for k in (*INPUT_NAMES, *OUTPUT_NAMES)}, metadata=meta,
+        opset=opset, tolerance=VERIFY_TOLERANCE, reference=literal)
     n_params = sum(int(p.numel()) for p in net.parameters())
     return ExportReport(out, diff_a, diff_d, n_params)
 

@@ -1,11 +1,13 @@
-"""Export of a small network to a self-describing ONNX file, verified against PyTorch before it
-replaces the output (the segmenter's and the instance classifier's exports).
+"""Export of a network to a self-describing ONNX file, verified against PyTorch before it
+replaces the output (the DeformNet's, the segmenter's and the instance classifier's exports).
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +22,20 @@ VERIFY_TOLERANCE = 1e-3
 
 def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, ...],
                     check: tuple[np.ndarray, ...], *, input_names: list[str],
-                    output_names: list[str], dynamic_axes: dict, metadata: dict[str, str]
-                    ) -> float:
-    """Trace ``net`` on ``example`` (opset 17), write ``metadata`` into the file, compare
-    onnxruntime with PyTorch on ``check`` (other shapes than the example's, to exercise the
-    dynamic axes) and move the file into place; returns the largest difference.
+                    output_names: list[str], dynamic_axes: dict, metadata: dict[str, str],
+                    opset: int = 17, tolerance: float = VERIFY_TOLERANCE,
+                    reference: Callable[..., tuple[torch.Tensor, ...]] | None = None
+                    ) -> tuple[float, ...]:
+    """Trace ``net`` on ``example``, write ``metadata`` into the file, compare onnxruntime with
+    PyTorch on ``check`` (other shapes than the example's, to exercise the dynamic axes) and
+    move the file into place; returns the largest difference of each output.
+
+    Args:
+        reference: computes the expected outputs from the ``check`` tensors (default: ``net``
+            itself); a graph-level saving is verified against the literal network this way.
 
     Raises:
-        InputError: the two differ by more than VERIFY_TOLERANCE (nothing is written).
+        InputError: an output differs by more than ``tolerance`` (nothing is written).
     """
     import onnx
     import onnxruntime as ort
@@ -38,27 +46,30 @@ def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, 
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        with torch.no_grad():
+        with torch.no_grad(), warnings.catch_warnings():
+            # The TorchScript exporter warns about its own deprecation and about indexing
+            # patterns it handles correctly; the verification below is the real check.
+            warnings.simplefilter("ignore")
             torch.onnx.export(net, tuple(torch.from_numpy(a) for a in example), str(tmp),
                               input_names=input_names, output_names=output_names,
-                              dynamic_axes=dynamic_axes, opset_version=17, dynamo=False)
+                              dynamic_axes=dynamic_axes, opset_version=opset, dynamo=False)
         model = onnx.load(str(tmp))
         del model.metadata_props[:]
         for k, v in metadata.items():
             model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
         onnx.save(model, str(tmp))
         with torch.no_grad():
-            ref = net(*(torch.from_numpy(a) for a in check))
+            ref = (reference or net)(*(torch.from_numpy(a) for a in check))
         ref = [t.numpy() for t in (ref if isinstance(ref, tuple | list) else (ref,))]
         sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
         got = sess.run(output_names, dict(zip(input_names, check, strict=True)))
-        diff = max(float(np.abs(a - b).max()) for a, b in zip(got, ref, strict=True))
-        if diff > VERIFY_TOLERANCE:
+        diffs = tuple(float(np.abs(a - b).max()) for a, b in zip(got, ref, strict=True))
+        if max(diffs) > tolerance:
             raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
-                             f"{diff:.3g}")
+                             f"{max(diffs):.3g} (> {tolerance:g})")
         out.parent.mkdir(parents=True, exist_ok=True)
         os.chmod(tmp, umask_mode())
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-    return diff
+    return diffs

@@ -311,8 +311,8 @@ def export_segmenter(net: RgbdSegNet, out: Path, spec: RgbdInputSpec, *, name: s
     if training is not None:
         meta["spdpose.training"] = json.dumps(training)
     hw = {2: "h", 3: "w"}
-    return export_verified(
+    return max(export_verified(
         net, out, (np.random.default_rng(0).normal(0, 1, (1, 5, 240, 320)).astype(np.float32),),
         (np.random.default_rng(1).normal(0, 1, (1, 5, 192, 256)).astype(np.float32),),
         input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES),
-        dynamic_axes={INPUT_NAME: hw, OUTPUT_NAMES[0]: hw, OUTPUT_NAMES[1]: hw}, metadata=meta)
+        dynamic_axes={INPUT_NAME: hw, OUTPUT_NAMES[0]: hw, OUTPUT_NAMES[1]: hw}, metadata=meta))
