@@ -1,5 +1,5 @@
-"""The shared checkpoint and step loop of the segmenter's and the classifier's trainers:
-resume where a run stopped, save on an interrupt, stop by time.
+"""The shared checkpoint and step loop of the three trainers: resume where a run stopped (random
+draws included), save on an interrupt, stop by time, refuse another network's file.
 """
 
 import pytest
@@ -11,7 +11,7 @@ from spdpose.train.checkpoint import Checkpoint, run_steps  # noqa: E402
 
 def _run(path, steps, *, fail_at=None, max_seconds=None):
     torch.manual_seed(0)
-    net = torch.nn.Linear(2, 1)
+    net = torch.nn.Sequential(torch.nn.Dropout(0.5), torch.nn.Linear(8, 1))
     opt = torch.optim.SGD(net.parameters(), lr=0.1)
     ckpt = Checkpoint(path, net, opt, {"settings": {"steps": steps}})
     seen = []
@@ -19,7 +19,7 @@ def _run(path, steps, *, fail_at=None, max_seconds=None):
     def step():
         if ckpt.state["step"] == fail_at:
             raise KeyboardInterrupt
-        loss = net(torch.ones(1, 2)).sum()
+        loss = net(torch.ones(1, 8)).sum()  # dropout: torch's random draws matter
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -52,3 +52,21 @@ def test_time_limit_stops_before_a_step_and_still_saves(tmp_path):
     _, ckpt, seen = _run(path, 5, max_seconds=-1.0)
     assert seen == [] and path.is_file() and ckpt.state["step"] == 0
     assert not (tmp_path / "run.pt.part").exists()
+
+
+def test_the_check_refuses_a_file_before_anything_is_restored(tmp_path):
+    path = tmp_path / "run.pt"
+    _run(path, 2)
+    net = torch.nn.Sequential(torch.nn.Dropout(0.5), torch.nn.Linear(8, 1))
+    before = [p.detach().clone() for p in net.parameters()]
+    opt = torch.optim.SGD(net.parameters(), lr=0.1)
+
+    def refuse(saved):
+        assert saved["settings"] == {"steps": 2}
+        raise ValueError("another network")
+
+    with pytest.raises(ValueError, match="another network"):
+        Checkpoint(path, net, opt, {}, check=refuse)
+    assert all(torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
+    resumed = Checkpoint(path, net, opt, {})
+    assert resumed.saved == {"settings": {"steps": 2}} and resumed.state["step"] == 2

@@ -171,3 +171,30 @@ def test_a_missing_points_file_stops_the_cut_with_its_name(tiny_scenes, tmp_path
     with pytest.raises(InputError, match="0001_points.npy: missing"):
         build_instances([scenes], tmp_path / "cache", crop_size=96, max_points=512, workers=2)
     assert not (tmp_path / "cache" / "cache.json").exists()
+
+
+def test_resumed_training_equals_an_uninterrupted_run_and_keeps_its_settings(tiny_scenes,
+                                                                              tmp_path):
+    from dataclasses import replace
+
+    from spdpose.train.deformnet_train import LITE_CONFIG, train_deformnet
+
+    data = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96)
+    priors = np.load("models/priors/priors_synth.npy").astype(np.float32)
+    # lr_floor 1: a constant rate, so a run of 2 steps continued to 3 follows the same schedule
+    # as a run of 3.
+    base = TrainSettings(steps=3, batch=2, train_points=64, lr_floor=1.0)
+    straight, state, _ = train_deformnet(data, priors, tmp_path / "a.pt", settings=base)
+    assert (state.step, state.samples) == (3, 6)
+    train_deformnet(data, priors, tmp_path / "b.pt", settings=replace(base, steps=2))
+    # The resumed run keeps the checkpoint's settings but the steps (not this call's 32 points).
+    resumed, state, used = train_deformnet(data, priors, tmp_path / "b.pt",
+                                           settings=replace(base, train_points=32))
+    assert (state.step, state.samples) == (3, 6) and used == base
+    a, b = straight.state_dict(), resumed.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    saved = torch.load(tmp_path / "b.pt", weights_only=True)
+    assert saved["settings"]["train_points"] == 64 and saved["crop_size"] == 96
+    with pytest.raises(ValueError, match="another network configuration"):
+        train_deformnet(data, priors, tmp_path / "b.pt", settings=base,
+                        cfg=replace(LITE_CONFIG, stem=8))

@@ -161,7 +161,7 @@ def register(app: typer.Typer) -> None:
             settings = TrainSettings(steps=steps, batch=batch, lr=lr, train_points=train_points,
                                      seed=seed)
             with _interruptible(console, ckpt):
-                net, state = train_deformnet(
+                net, state, settings = train_deformnet(
                     instances, prior_arr, ckpt, settings=settings, threads=threads,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say)
             say(f"stopped at step {state.step}: {state.samples} samples, "

@@ -1,6 +1,8 @@
-"""A training run's checkpoint and step loop, shared by the segmenter's and the classifier's
-trainers: resumed when the file exists, saved atomically every few minutes, at the end and on
-an interrupt, with the run's training seconds summed over all its sessions.
+"""A training run's checkpoint and step loop, shared by the DeformNet's, the segmenter's and the
+classifier's trainers: resumed when the file exists, saved atomically every few minutes, at the end and on
+an interrupt, with the run's training seconds summed over all its sessions. The file keeps
+torch's random state too (dropout draws), so a resumed run computes what an uninterrupted one
+would have.
 """
 
 from __future__ import annotations
@@ -18,18 +20,29 @@ class Checkpoint:
     Args:
         path: resumed from when it exists; written as ``<path>.part``, then renamed.
         net, opt: the network and its optimiser (loaded in place on resume).
-        extra: saved beside them (settings, input spec), not read back.
+        extra: saved beside them (settings, input spec); what a resumed file held there is
+            ``saved``, for the trainer to read back if it wants.
+        check: called with the loaded file before anything is restored; raises when the file
+            belongs to another network (e.g. another configuration).
     """
 
     def __init__(self, path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer,
-                 extra: dict):
+                 extra: dict, *, check: Callable[[dict], None] | None = None):
         self.path, self.net, self.opt, self.extra = path, net, opt, extra
         self.state: dict = {"step": 0, "samples": 0, "seconds": 0.0}
+        #: The resumed file's entries other than model, optimiser and state ({} for a new run).
+        self.saved: dict = {}
         if path.is_file():
             saved = torch.load(path, weights_only=True)
+            if check is not None:
+                check(saved)
             net.load_state_dict(saved["model"])
             opt.load_state_dict(saved["optimizer"])
             self.state = dict(saved["state"])
+            if "torch_rng" in saved:  # files written before it was kept resume without it
+                torch.set_rng_state(saved["torch_rng"])
+            self.saved = {k: v for k, v in saved.items()
+                          if k not in ("model", "optimizer", "state", "torch_rng")}
         self._mark = time.perf_counter()
 
     def save(self) -> None:
@@ -39,7 +52,7 @@ class Checkpoint:
         self._mark = now
         tmp = self.path.with_name(self.path.name + ".part")
         torch.save({"model": self.net.state_dict(), "optimizer": self.opt.state_dict(),
-                    "state": self.state, **self.extra}, tmp)
+                    "state": self.state, "torch_rng": torch.get_rng_state(), **self.extra}, tmp)
         tmp.replace(self.path)
 
 

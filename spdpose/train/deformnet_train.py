@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
 
@@ -183,86 +183,72 @@ class TrainState:
 def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                     settings: TrainSettings, cfg: DeformNetConfig = LITE_CONFIG,
                     crop_size: int = LITE_CROP, threads: int = 0, save_every_s: float = 300.0,
-                    max_seconds: float | None = None, log=None) -> tuple[DeformNet, TrainState]:
+                    max_seconds: float | None = None, log=None
+                    ) -> tuple[DeformNet, TrainState, TrainSettings]:
     """Train (or resume) until ``settings.steps`` or ``max_seconds`` of this call.
+
+    A resumed run keeps the settings saved in its checkpoint except ``steps`` (a larger value
+    continues the run under a new cosine schedule of that length).
 
     Args:
         data: instances from :func:`spdpose.train.deformnet_data.build_instances`.
         priors: (n_cat, nv, 3) float32.
         checkpoint: resumed from when it exists; written atomically every ``save_every_s``
-            seconds and at the end.
+            seconds, at the end and on an interrupt.
+
+    Returns:
+        The network, where the run stands, and the settings it ran with.
+
+    Raises:
+        ValueError: the checkpoint holds another network configuration or crop size.
     """
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(settings.seed)
     net = DeformNet(cfg, select_rows=True)
     opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
-    state = TrainState()
-    if checkpoint.is_file():
-        saved = torch.load(checkpoint, weights_only=True)
+
+    def same_network(saved: dict) -> None:
         if saved["config"] != cfg.to_dict() or int(saved["crop_size"]) != crop_size:
             raise ValueError(f"{checkpoint}: checkpoint of another network configuration")
-        net.load_state_dict(saved["model"])
-        opt.load_state_dict(saved["optimizer"])
-        state = TrainState(**saved["state"])
-        settings = TrainSettings(**{**saved["settings"], "steps": settings.steps})
+
+    ckpt = Checkpoint(checkpoint, net, opt, {"config": cfg.to_dict(), "crop_size": crop_size,
+                                             "settings": asdict(settings)}, check=same_network)
+    if "settings" in ckpt.saved:
+        settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
+        ckpt.extra["settings"] = asdict(settings)
     priors = np.ascontiguousarray(priors, np.float32)
     net.train()
-    t0 = time.perf_counter()
-
-    def save() -> None:
-        tmp = checkpoint.with_name(checkpoint.name + ".part")
-        state.seconds += time.perf_counter() - mark[0]
-        mark[0] = time.perf_counter()
-        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(),
-                    "config": cfg.to_dict(), "crop_size": crop_size, "state": asdict(state),
-                    "settings": asdict(settings)}, tmp)
-        tmp.replace(checkpoint)
-
-    mark = [t0]
-    try:
-        _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s, save, log)
-    except KeyboardInterrupt:
-        save()  # an interrupted run loses nothing: rerun to continue
-        raise
-    save()
-    return net, state
-
-
-def _loop(net, opt, data, priors, settings, state, t0, max_seconds, save_every_s, save, log
-          ) -> None:
-    """The optimisation steps of :func:`train_deformnet` (saving every ``save_every_s``)."""
-    last_save = t0
+    state = ckpt.state
     running: dict[str, float] = {}
-    logged_step = state.step  # a resumed run's first line covers fewer than 25 steps
-    while state.step < settings.steps:
-        if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
-            break
-        rng = np.random.default_rng([settings.seed, state.step])
+    logged = [state["step"]]  # a resumed run's first line covers fewer than 25 steps
+
+    def step() -> None:
+        rng = np.random.default_rng([settings.seed, state["step"]])
         idx = rng.choice(len(data), size=settings.batch, replace=len(data) < settings.batch)
         points, img, choose, cat, prior, nocs, model = make_batch(data, idx, priors, settings, rng)
         for group in opt.param_groups:
-            group["lr"] = learning_rate(state.step, settings)
+            group["lr"] = learning_rate(state["step"], settings)
         assign, deltas = net(points, img, choose, cat, prior)
         losses = spd_losses(assign, deltas, prior, nocs, model)
         opt.zero_grad()
         losses["total"].backward()
         opt.step()
-        state.step += 1
-        state.samples += len(idx)
+        state["step"] += 1
+        state["samples"] += len(idx)
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
-        if log is not None and state.step % 25 == 0:
-            avg = {k: v / (state.step - logged_step) for k, v in running.items()}
+        if log is not None and state["step"] % 25 == 0:
+            avg = {k: v / (state["step"] - logged[0]) for k, v in running.items()}
             running.clear()
-            logged_step = state.step
-            log(f"step {state.step}/{settings.steps} samples {state.samples} lr "
-                f"{learning_rate(state.step, settings):.2e} total {avg['total']:.4f} chamfer "
+            logged[0] = state["step"]
+            log(f"step {state['step']}/{settings.steps} samples {state['samples']} lr "
+                f"{learning_rate(state['step'], settings):.2e} total {avg['total']:.4f} chamfer "
                 f"{avg['chamfer']:.5f} corr {avg['corr']:.4f} entropy {avg['entropy']:.3f} "
                 f"deform {avg['deform']:.4f}")
-        if time.perf_counter() - last_save > save_every_s:
-            save()
-            last_save = time.perf_counter()
+
+    run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
+    return net, TrainState(**state), settings
 
 
 def training_facts(state: TrainState, settings: TrainSettings, n_instances: int) -> str:
