@@ -117,10 +117,7 @@ class DeformNetSession:
         opened = open_model(path, KIND, "a DeformNet model", threads=threads, device=device)
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
         self._serial_blas = SerialBlas()
-        meta = opened.metadata
-        missing = [k for k in REQUIRED_METADATA if k not in meta]
-        if missing:
-            raise InputError(self.path, f"DeformNet metadata lacks {', '.join(missing)}")
+        meta = opened.require_metadata(REQUIRED_METADATA, "DeformNet")
         try:
             contract = int(meta["spdpose.contract"])
             self.categories: list[str] = list(json.loads(meta["spdpose.categories"]))

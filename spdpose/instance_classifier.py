@@ -129,10 +129,7 @@ class InstanceClassifier:
 
     def __init__(self, opened: OpenedModel):
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
-        meta = opened.metadata
-        missing = [k for k in REQUIRED_METADATA if k not in meta]
-        if missing:
-            raise InputError(self.path, f"classifier metadata lacks {', '.join(missing)}")
+        meta = opened.require_metadata(REQUIRED_METADATA, "classifier")
         try:
             contract = int(meta["spdpose.contract"])
             self.categories: list[str] = [str(c) for c in json.loads(meta["spdpose.categories"])]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,17 @@ class OpenedModel:
     session: object
     metadata: dict[str, str]
     sha256: str
+
+    def require_metadata(self, keys: Iterable[str], what: str) -> dict[str, str]:
+        """The metadata, once a file that lacks any of ``keys`` is refused.
+
+        Raises:
+            InputError: "<what> metadata lacks <keys>", naming the file.
+        """
+        missing = [k for k in keys if k not in self.metadata]
+        if missing:
+            raise InputError(self.path, f"{what} metadata lacks {', '.join(missing)}")
+        return self.metadata
 
 
 #: ``--device`` values and the onnxruntime execution providers each asks for, best first.

@@ -242,10 +242,7 @@ class RgbdSegmenter:
 
     def __init__(self, opened: OpenedModel, *, threads: int = 0, use_classifier: bool = True):
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
-        meta = opened.metadata
-        missing = [k for k in REQUIRED_METADATA if k not in meta]
-        if missing:
-            raise InputError(self.path, f"segmenter metadata lacks {', '.join(missing)}")
+        meta = opened.require_metadata(REQUIRED_METADATA, "segmenter")
         try:
             contract = int(meta["spdpose.contract"])
             self.categories: list[str] = [str(c) for c in json.loads(meta["spdpose.categories"])]

@@ -174,6 +174,20 @@ def map_frames(work, jobs: list, *, workers: int, log=None, progress=None) -> tu
     return results, skipped
 
 
+def save_cache(cache: Path, arrays: dict[str, np.ndarray], index: dict) -> None:
+    """Write a training cache: each array as ``<name>.npy`` (written beside, then renamed), and
+    ``cache.json`` (``index``: its key and counts) last, so that an interrupted write is never
+    taken for a cache.
+    """
+    cache.mkdir(parents=True, exist_ok=True)
+    for name, array in arrays.items():
+        tmp = cache / f".{name}.npy.part"
+        with open(tmp, "wb") as fh:
+            np.save(fh, array, allow_pickle=False)
+        os.replace(tmp, cache / f"{name}.npy")
+    (cache / "cache.json").write_text(json.dumps(index) + "\n", encoding="utf-8")
+
+
 def scene_stems(folder: Path) -> list[str]:
     """Frame prefixes (``0000``, ...) of a scene folder that have a label."""
     return sorted(p.name[: -len("_label.json")] for p in folder.glob("*_label.json"))
@@ -206,12 +220,6 @@ def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_poi
     if not items:
         raise InputError(folders[0], "no instance with enough valid pixels")
     data = InstanceSet(**{k: np.stack([it[k] for it in items]) for k in FIELDS})
-    cache.mkdir(parents=True, exist_ok=True)
-    for k in FIELDS:
-        tmp = cache / f".{k}.npy.part"
-        with open(tmp, "wb") as fh:
-            np.save(fh, getattr(data, k), allow_pickle=False)
-        os.replace(tmp, cache / f"{k}.npy")
-    index.write_text(json.dumps({"key": key, "instances": len(data), "skipped_frames": skipped})
-                     + "\n", encoding="utf-8")
+    save_cache(cache, {k: getattr(data, k) for k in FIELDS},
+               {"key": key, "instances": len(data), "skipped_frames": skipped})
     return data

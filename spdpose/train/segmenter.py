@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -35,7 +34,7 @@ from spdpose.rgbd_segmenter import (
     resize_frame,
 )
 from spdpose.train.checkpoint import Checkpoint, run_steps
-from spdpose.train.deformnet_data import map_frames, scene_stems
+from spdpose.train.deformnet_data import map_frames, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
 
 CACHE_VERSION = 1
@@ -147,14 +146,8 @@ def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, worke
     if len({p[0].shape for p in parts}) != 1:
         raise InputError(folders[0], "the frames do not all have the same size")
     frames = SegFrames(*(np.stack([p[i] for p in parts]) for i in range(4)))
-    cache.mkdir(parents=True, exist_ok=True)
-    for n in names:
-        tmp = cache / f".{n}.npy.part"
-        with open(tmp, "wb") as fh:
-            np.save(fh, getattr(frames, n), allow_pickle=False)
-        os.replace(tmp, cache / f"{n}.npy")
-    index.write_text(json.dumps({"key": key, "frames": len(parts), "skipped_frames": skipped})
-                     + "\n", encoding="utf-8")
+    save_cache(cache, {n: getattr(frames, n) for n in names},
+               {"key": key, "frames": len(parts), "skipped_frames": skipped})
     return frames
 
 
