@@ -4,7 +4,6 @@ a labels JSON. Network segmenters produce the same :class:`Detection`.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -14,6 +13,7 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.errors import InputError
+from spdpose.json_input import read_json
 from spdpose.nocs_files import instance_ids, read_instance_mask, read_meta
 from spdpose.preprocess import mask_bbox
 
@@ -67,12 +67,7 @@ def unit_score(value: object) -> float | None:
 def _labels_from_json(path: Path) -> dict[int, tuple[str, float]]:
     if not path.is_file():
         raise InputError(path, "labels file not found")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(path, f"not valid JSON ({err})") from None
-    except RecursionError:
-        raise InputError(path, "not valid JSON (nested too deeply)") from None
+    doc = read_json(path)
     items: list[tuple[object, object]]
     if isinstance(doc, dict):
         items = list(doc.items())

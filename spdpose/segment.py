@@ -18,6 +18,7 @@ from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.detections import Detection, integer_id, unit_score
 from spdpose.errors import InputError
+from spdpose.json_input import read_json
 from spdpose.onnx_session import OpenedModel, open_model
 from spdpose.preprocess import mask_bbox
 
@@ -255,12 +256,7 @@ def detections_from_json(path: str | Path, image_size: tuple[int, int]) -> list[
     from spdpose.images import imread
 
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(path, f"not valid JSON ({err})") from None
-    except RecursionError:
-        raise InputError(path, "not valid JSON (nested too deeply)") from None
+    doc = read_json(path)
     items = doc.get("detections") if isinstance(doc, dict) else doc
     if not isinstance(items, list):
         raise InputError(path, "expected {\"detections\": [...]} or a list of detections")

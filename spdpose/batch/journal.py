@@ -47,7 +47,7 @@ def repair_jsonl(path: Path) -> int:
             if isinstance(json.loads(raw), dict):
                 good.append(raw)
                 continue
-        except (json.JSONDecodeError, UnicodeDecodeError):
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
             pass
         dropped += 1
     if dropped:
@@ -168,7 +168,7 @@ class Journal:
         path = self.out_dir / task.output
         try:
             document = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError, RecursionError):
             return  # not ours to judge; the frame's JSON is renamed into place whole
         rgb = document.get("inputs", {}).get("rgb")
         if rgb in self._journalled:

@@ -17,7 +17,6 @@ rotation block, translation in metres) and the box size in NOCS units (a predict
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Iterable
@@ -28,6 +27,7 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
+from spdpose.json_input import parse_json, read_json
 from spdpose.safe_pickle import load_pickle
 
 FRAME_SCHEMA = "spdpose.frame/1"
@@ -190,15 +190,6 @@ def document_instances(doc: object, source: str) -> Instances:
                           np.reshape(np.asarray(sizes, np.float64), (n, 3)), scores)
 
 
-def _read_json(path: Path) -> object:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise InputError(path, f"cannot read ({err.strerror or err})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(path, f"not valid JSON ({err})") from None
-
-
 def _frame_name(path: Path, root: Path, suffix: str) -> str:
     rel = path.relative_to(root).as_posix()
     return rel[: -len(suffix)] if suffix else rel
@@ -224,13 +215,13 @@ def read_predictions(path: str | Path) -> dict[str, Instances]:
         if not files:
             raise InputError(path, "no prediction documents (*.json) in this folder")
         for f in files:
-            frames[_frame_name(f, path, ".json")] = document_instances(_read_json(f), str(f))
+            frames[_frame_name(f, path, ".json")] = document_instances(read_json(f), str(f))
         return frames
     if not path.is_file():
         raise InputError(path, "predictions not found (give a folder of frame documents or a "
                          "JSON Lines file)")
     if path.suffix == ".json":
-        return {path.stem: document_instances(_read_json(path), str(path))}
+        return {path.stem: document_instances(read_json(path), str(path))}
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as err:
@@ -239,10 +230,7 @@ def read_predictions(path: str | Path) -> dict[str, Instances]:
         if not line.strip():
             continue
         where = f"{path}:{lineno}"
-        try:
-            doc = json.loads(line)
-        except json.JSONDecodeError as err:
-            raise InputError(where, f"not valid JSON ({err})") from None
+        doc = parse_json(line, where)
         inst = document_instances(doc, where)
         name = doc.get("frame")
         if not isinstance(name, str) or not name:
@@ -399,7 +387,7 @@ def read_ground_truth(path: str | Path) -> dict[str, Instances]:
         frames[name] = inst
 
     for f in _files(path, "*_label.json"):
-        add(_frame_name(f, path, "_label.json"), synth_label_instances(_read_json(f), str(f)), f)
+        add(_frame_name(f, path, "_label.json"), synth_label_instances(read_json(f), str(f)), f)
     for f in _files(path, "*_label.pkl"):
         add(_frame_name(f, path, "_label.pkl"), nocs_label_instances(load_pickle(f), str(f)), f)
     for f in _files(path, "results_*.pkl"):

@@ -226,3 +226,26 @@ def test_oversized_model_file_is_refused_before_reading(tmp_path):
         fh.truncate(MAX_MODEL_BYTES + 1)
     with pytest.raises(InputError, match="larger than the 2 GiB"):
         open_model(big, "deformnet", "DeformNet")
+
+
+@pytest.mark.parametrize("kind", ["frame document", "results.jsonl line", "ground-truth label"])
+def test_evaluation_files_nested_too_deeply(tmp_path, kind):
+    """Found in stop 9: RecursionError escaped the evaluation readers (spdpose evaluate)."""
+    from spdpose.evaluation.readers import read_ground_truth, read_predictions
+
+    deep = "[" * 50_000
+    if kind == "frame document":
+        path, reader = tmp_path / "0000.json", read_predictions
+        path.write_text(deep)
+        where = str(path)
+    elif kind == "results.jsonl line":
+        path, reader = tmp_path / "results.jsonl", read_predictions
+        path.write_text("\n" + deep + "\n")
+        where = f"{path}:2"
+    else:
+        path, reader = tmp_path / "0000_label.json", read_ground_truth
+        path.write_text(deep)
+        where = str(path)
+    with pytest.raises(InputError, match=r"not valid JSON \(nested too deeply\)") as err:
+        reader(path if kind != "ground-truth label" else tmp_path)
+    assert err.value.source == where
