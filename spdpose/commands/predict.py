@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
             "segmenter). Default: the bundled one, when the frame has no masks."),
         score_threshold: float | None = typer.Option(
             None, "--score-threshold", help="Minimum detection score (segmenter, detections). "
-            "Default: the segmenter file's own (spdpose.score_threshold; 0.6 for the bundled "
+            "Default: the segmenter file's own (spdpose.score_threshold; 0.7 for the bundled "
             "one), else 0.5 as the reference."),
         max_objects: int | None = common.MAX_OBJECTS_OPTION,
         model: Path | None = common.MODEL_OPTION,
