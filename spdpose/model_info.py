@@ -102,8 +102,12 @@ def count_flops(model, fixed_dims: dict[str, int] | None = None) -> float | None
     return 2.0 * macs / 1e9
 
 
-def inspect_model(path: str | Path) -> ModelInfo:
-    """Read an ONNX file's metadata and count its parameters and compute."""
+def load_onnx(path: str | Path):
+    """An ONNX file's ``ModelProto`` and its ``metadata_props`` as a dict.
+
+    Raises:
+        InputError: the file is missing or is not an ONNX model.
+    """
     import onnx
 
     path = Path(path)
@@ -113,7 +117,13 @@ def inspect_model(path: str | Path) -> ModelInfo:
         model = onnx.load(str(path))
     except Exception as err:  # noqa: BLE001 - protobuf raises its own types
         raise InputError(path, f"not an ONNX model ({type(err).__name__})") from None
-    meta = {p.key: p.value for p in model.metadata_props}
+    return model, {p.key: p.value for p in model.metadata_props}
+
+
+def inspect_model(path: str | Path) -> ModelInfo:
+    """Read an ONNX file's metadata and count its parameters and compute."""
+    path = Path(path)
+    model, meta = load_onnx(path)
     kind = meta.get("spdpose.kind", "unknown")
     opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 0)
     n_params = sum(int(np.prod(t.dims, dtype=np.int64)) for t in model.graph.initializer)
@@ -154,7 +164,7 @@ def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:
     from spdpose.outputs import write_files_atomically
 
     path = Path(path)
-    model = onnx.load(str(path))
+    model, _ = load_onnx(path)
     kept = [p for p in model.metadata_props if p.key not in entries]
     del model.metadata_props[:]
     model.metadata_props.extend(kept)

@@ -152,18 +152,13 @@ def quantize_deformnet(model: str | Path, out: str | Path, *, frames: int = CALI
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from spdpose.deformnet import INPUT_NAMES, KIND, OUTPUT_NAMES
+    from spdpose.model_info import load_onnx
     from spdpose.outputs import umask_mode
 
     model, out = Path(model), Path(out)
     if method not in METHODS:
         raise InputError("--calibration", f"must be one of {', '.join(METHODS)}, got {method!r}")
-    if not model.is_file():
-        raise InputError(model, "model file not found")
-    try:
-        float_model = onnx.load(str(model))
-    except Exception as err:  # noqa: BLE001 - protobuf raises its own types
-        raise InputError(model, f"not an ONNX model ({type(err).__name__})") from None
-    meta = {p.key: p.value for p in float_model.metadata_props}
+    float_model, meta = load_onnx(model)
     if meta.get("spdpose.kind") != KIND:
         raise InputError(model, "not a DeformNet model (only DeformNet files are quantised)")
     if meta.get("spdpose.quantized"):
