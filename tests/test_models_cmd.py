@@ -37,3 +37,23 @@ def test_not_a_model(tmp_path):
         inspect_model(p)
     res = run_cli("models", p)
     assert res.exit_code == 2 and str(p) in res.stderr
+
+
+def test_set_model_metadata_keeps_other_entries_and_refuses_a_non_model(tiny_model, tmp_path):
+    import shutil
+
+    from spdpose.model_info import set_model_metadata
+
+    copy = tmp_path / "m.onnx"
+    shutil.copy(tiny_model, copy)
+    set_model_metadata(copy, {"spdpose.name": "renamed", "spdpose.extra": "1"})
+    meta = inspect_model(copy).metadata
+    assert meta["spdpose.name"] == "renamed" and meta["spdpose.extra"] == "1"
+    assert meta["spdpose.kind"] == "deformnet"  # entries not named are kept
+    bad = tmp_path / "x.onnx"
+    bad.write_bytes(b"\x00garbage")
+    with pytest.raises(InputError, match="not an ONNX model"):
+        set_model_metadata(bad, {"spdpose.name": "x"})
+    assert bad.read_bytes() == b"\x00garbage"
+    with pytest.raises(InputError, match="model file not found"):
+        set_model_metadata(tmp_path / "missing.onnx", {"spdpose.name": "x"})
