@@ -169,7 +169,10 @@ def test_pickle_that_runs_code_is_refused(tmp_path):
     bad.write_bytes(pickle.dumps({"x": _Evil()}))
     res = run_cli("export", "deformnet", bad, "--priors", bad, "-o", tmp_path / "x.onnx")
     assert res.exit_code == 2
-    assert "not a loadable weights-only checkpoint" in res.stderr
+    assert "not a loadable weights-only checkpoint (refused by the weights-only loader: " \
+        "Unsupported" in " ".join(res.stderr.split())
+    # torch's own message advises retrying with weights_only=False: never passed on
+    assert "False" not in res.stderr and "trusted source" not in res.stderr
 
 
 def test_models_reports_the_official_compute(exported, tmp_path):

@@ -7,6 +7,7 @@ only, never arbitrary pickled objects.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +39,21 @@ class ExportReport:
     n_params: int
 
 
+def _load_failure(err: Exception) -> str:
+    """The reason in torch.load's error, without its advice to retry with ``weights_only=False``
+    (which would run whatever code the file holds): the weights-only unpickler's own finding
+    ("Unsupported operand 149", "Unsupported global: GLOBAL os.system"), else the first sentence.
+    """
+    text = str(err).strip()
+    if "WeightsUnpickler error:" in text:
+        detail = text.split("WeightsUnpickler error:", 1)[1].strip().splitlines()
+        found = detail[0].strip() if detail and detail[0].strip() else "unsupported content"
+        return f"refused by the weights-only loader: {found}"[:200]
+    if not text:
+        return type(err).__name__
+    return text.splitlines()[0].split(". ")[0][:200]
+
+
 def load_state_dict(path: str | Path) -> tuple[dict, dict]:
     """Read a checkpoint: a plain ``state_dict`` (the official files) or a dict holding one under
     ``state_dict``/``model``, beside optional ``config`` (a DeformNetConfig dict), ``crop_size``
@@ -51,10 +67,13 @@ def load_state_dict(path: str | Path) -> tuple[dict, dict]:
     if not path.is_file():
         raise InputError(path, "checkpoint file not found")
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            # (torch warns about pickle protocols it may not support; the error says what failed)
+            warnings.simplefilter("ignore")
+            obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for a bad or unsafe file
-        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise InputError(path, f"not a loadable weights-only checkpoint ({msg[:200]})") from None
+        raise InputError(path, f"not a loadable weights-only checkpoint ({_load_failure(err)})"
+                         ) from None
     if not isinstance(obj, dict):
         raise InputError(path, f"checkpoint holds a {type(obj).__name__}, not a state_dict")
     extras: dict = {}
