@@ -16,6 +16,7 @@ import numpy as np
 from spdpose.categories import CATEGORIES
 from spdpose.deformnet import INPUT_NAMES, OUTPUT_NAMES, contract_metadata
 from spdpose.errors import InputError
+from spdpose.images import load_npy
 from spdpose.train import require_torch
 
 #: Largest allowed difference between PyTorch and onnxruntime outputs after export.
@@ -109,10 +110,7 @@ def load_priors(path: str | Path, n_cat: int, nv: int) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "priors file not found")
-    try:
-        priors = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as err:
-        raise InputError(path, f"not a readable .npy array ({err})") from None
+    priors = load_npy(path)
     if priors.shape != (n_cat, nv, 3):
         raise InputError(path, f"priors have shape {priors.shape}, expected ({n_cat}, {nv}, 3)")
     if not np.isfinite(priors).all():

@@ -20,6 +20,7 @@ from torch import nn
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
+from spdpose.images import load_npy
 from spdpose.train.chamfer import chamfer_numpy, chamfer_torch
 
 
@@ -87,7 +88,7 @@ def load_collection(folder: str | Path) -> dict[str, np.ndarray]:
         path = folder / cat / "points.npy"
         if not path.is_file():
             raise InputError(folder, f"the collection has no {cat} shapes ({path} missing)")
-        pts = np.load(path, allow_pickle=False)
+        pts = load_npy(path)
         if pts.ndim != 3 or pts.shape[2] != 3 or len(pts) < 2:
             raise InputError(path, f"expected (N >= 2, P, 3) points, got {pts.shape}")
         out[cat] = pts.astype(np.float32)

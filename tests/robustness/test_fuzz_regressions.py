@@ -249,3 +249,22 @@ def test_evaluation_files_nested_too_deeply(tmp_path, kind):
     with pytest.raises(InputError, match=r"not valid JSON \(nested too deeply\)") as err:
         reader(path if kind != "ground-truth label" else tmp_path)
     assert err.value.source == where
+
+
+def test_priors_that_are_not_npy_never_get_numpys_unpickling_advice(tmp_path):
+    """Found in stop 9: a priors file of other bytes was reported with numpy's advice to load it
+    with allow_pickle; the priors and the shape collection now go through load_npy."""
+    from spdpose.train.export import load_priors
+
+    path = tmp_path / "priors.npy"
+    path.write_bytes(b"\x00garbage")
+    with pytest.raises(InputError, match=r"not a \.npy array \(no NUMPY header\)") as err:
+        load_priors(path, 6, 1024)
+    assert "pickle" not in str(err.value)
+    np.save(path, np.zeros((6, 10, 3)))
+    with pytest.raises(InputError, match=r"priors have shape \(6, 10, 3\), expected \(6, 1024, 3\)"):
+        load_priors(path, 6, 1024)
+    good = np.random.default_rng(0).uniform(-0.4, 0.4, (6, 1024, 3))
+    np.save(path, good)
+    loaded = load_priors(path, 6, 1024)
+    assert loaded.dtype == np.float32 and np.array_equal(loaded, good.astype(np.float32))
