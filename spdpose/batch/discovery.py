@@ -282,6 +282,8 @@ def parse_line(line: str) -> tuple[str, str | None] | None:
     text = line.rstrip("\r\n")
     if not text.strip() or text.lstrip().startswith("#"):
         return None
+    if "\0" in text:  # no file system has such a name; open() would raise ValueError
+        raise InputError(None, f"a path with a NUL byte: {text[:200]!r}")
     if "\t" in text:
         fields = [f for f in text.split("\t") if f.strip()]
     elif os.path.isfile(text.strip()):

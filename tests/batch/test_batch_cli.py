@@ -250,3 +250,20 @@ def test_a_worker_that_dies_is_replaced_and_its_frame_retried(frames, tiny_model
     assert (out / "errors.jsonl").read_text() == ""
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
+
+
+def test_a_list_line_with_a_nul_byte_is_an_input_error_and_the_rest_runs(frames, tiny_model,
+                                                                          tmp_path):
+    """Found in stop 9: a frame list of random bytes ended the batch in a ValueError traceback
+    (open() refuses a path with a NUL byte, which the read-ahead did not expect)."""
+    folder = frames(tmp_path / "in", 1)
+    listing = tmp_path / "frames.txt"
+    listing.write_bytes(b"bad\x00name_color.png\n"
+                        + f"{folder}/0000_color.png {folder}/0000_depth.png\n".encode())
+    res = run_cli("batch", listing, "-o", tmp_path / "out", "-m", tiny_model, "--no-timings")
+    assert res.exit_code == 1, res.stderr
+    assert "Traceback" not in res.stderr
+    results = lines(tmp_path / "out" / "results.jsonl")
+    assert [Path(d["inputs"]["rgb"]).name for d in results] == ["0000_color.png"]
+    (error,) = lines(tmp_path / "out" / "errors.jsonl")
+    assert error["kind"] == "input" and "a path with a NUL byte" in error["message"]

@@ -116,6 +116,8 @@ def test_line_parsing(tmp_path):
     assert parse_line("   ") is None and parse_line("# comment") is None
     with pytest.raises(InputError, match="3 fields"):
         parse_line("a b c")
+    with pytest.raises(InputError, match="a path with a NUL byte"):
+        parse_line("a\0b_color.png")
 
 
 def test_tasks_from_lines_stream(tmp_path):
