@@ -165,7 +165,7 @@ def warm_files(task: FrameTask) -> None:
             with open(path, "rb") as fh:
                 while fh.read(1 << 20):
                     pass
-        except (OSError, ValueError):  # ValueError: a listed path with a NUL byte
+        except OSError:
             pass
 
 

@@ -1,8 +1,8 @@
 """A training run's checkpoint and step loop, shared by the DeformNet's, the segmenter's and the
-classifier's trainers: resumed when the file exists, saved atomically every few minutes, at the end and on
-an interrupt, with the run's training seconds summed over all its sessions. The file keeps
-torch's random state too (dropout draws), so a resumed run computes what an uninterrupted one
-would have.
+classifier's trainers: resumed when the file exists, saved atomically every few minutes, at the
+end and on an interrupt, with the run's training seconds summed over all its sessions. The file
+keeps torch's random state too (dropout draws), so a resumed run computes what an uninterrupted
+one would have.
 """
 
 from __future__ import annotations
