@@ -198,3 +198,51 @@ def test_resumed_training_equals_an_uninterrupted_run_and_keeps_its_settings(tin
     with pytest.raises(ValueError, match="another network configuration"):
         train_deformnet(data, priors, tmp_path / "b.pt", settings=base,
                         cfg=replace(LITE_CONFIG, stem=8))
+
+
+def test_bf16_training_follows_the_float32_gradients(tiny_scenes, tmp_path):
+    from spdpose.train.deformnet_train import (
+        LITE_CONFIG,
+        forward_losses,
+        make_batch,
+        train_deformnet,
+    )
+    from spdpose.train.network import DeformNet
+
+    data = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96)
+    priors = np.load("models/priors/priors_synth.npy").astype(np.float32)
+    settings = TrainSettings(train_points=256)
+    batch = make_batch(data, np.arange(min(4, len(data))), priors, settings,
+                       np.random.default_rng(0))
+    torch.manual_seed(0)
+    net = DeformNet(LITE_CONFIG, select_rows=True).eval()  # eval: no dropout draws
+    net.to(memory_format=torch.channels_last)
+    found = {}
+    for precision in ("fp32", "bf16"):
+        net.zero_grad()
+        losses = forward_losses(net, batch, precision)
+        losses["total"].backward()
+        found[precision] = (float(losses["total"].detach()),
+                            torch.cat([p.grad.flatten() for p in net.parameters()]))
+    (l32, g32), (l16, g16) = found["fp32"], found["bf16"]
+    assert abs(l16 - l32) < 0.01 * l32
+    cosine = float(g16 @ g32 / (g16.norm() * g32.norm()))
+    assert cosine > 0.98 and not torch.equal(g16, g32)  # close, and really another arithmetic
+    # A bf16 run trains, keeps float32 weights in its checkpoint and hands back an ordinary net.
+    run, state, _ = train_deformnet(data, priors, tmp_path / "bf16.pt", precision="bf16",
+                                    settings=TrainSettings(steps=2, batch=2, train_points=64))
+    assert state.step == 2
+    saved = torch.load(tmp_path / "bf16.pt", weights_only=True)["model"]
+    assert all(v.dtype == torch.float32 for v in saved.values() if v.is_floating_point())
+    assert all(p.is_contiguous() for p in run.parameters())
+    with pytest.raises(ValueError, match="precision must be one of fp32, bf16"):
+        train_deformnet(data, priors, tmp_path / "x.pt", precision="fp16",
+                        settings=TrainSettings(steps=1, batch=2, train_points=64))
+
+
+def test_train_deformnet_refuses_an_unknown_precision(tiny_scenes, tmp_path):
+    res = run_cli("train", "deformnet", tiny_scenes, "--priors", "models/priors/priors_synth.npy",
+                  "-o", tmp_path / "x.onnx", "--precision", "fp16")
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'fp16'"
+    assert not (tmp_path / "x.onnx").exists() and not (tmp_path / "x.pt").exists()

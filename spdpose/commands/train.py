@@ -123,6 +123,9 @@ def register(app: typer.Typer) -> None:
                                          help="Observed points per instance during training."),
         max_minutes: float | None = _MAX_MINUTES,
         threads: int = _THREADS,
+        precision: str = typer.Option(
+            "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
+            "(autocast; about 1.5x faster on CPUs with AMX or AVX-512 BF16)."),
         workers: int = typer.Option(2, "--workers", help="Processes cutting the instances."),
         seed: int = _SEED,
         log: Path | None = _LOG,
@@ -141,6 +144,7 @@ def register(app: typer.Typer) -> None:
             from spdpose.train.deformnet_train import (
                 LITE_CONFIG,
                 LITE_CROP,
+                PRECISIONS,
                 TrainSettings,
                 train_deformnet,
                 training_facts,
@@ -150,6 +154,9 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
                                  "(--train-points at least 32)")
+            if precision not in PRECISIONS:
+                raise InputError("--precision", f"must be one of {', '.join(PRECISIONS)}, got "
+                                 f"{precision!r}")
             _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
@@ -157,12 +164,14 @@ def register(app: typer.Typer) -> None:
 
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
                                         crop_size=LITE_CROP, seed=seed, workers=workers, log=say)
-            say(f"{len(instances)} training instances from {len(data)} folder(s)")
+            say(f"{len(instances)} training instances from {len(data)} folder(s); "
+                f"precision {precision}")
             settings = TrainSettings(steps=steps, batch=batch, lr=lr, train_points=train_points,
                                      seed=seed)
             with _interruptible(console, ckpt):
                 net, state, settings = train_deformnet(
                     instances, prior_arr, ckpt, settings=settings, threads=threads,
+                    precision=precision,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say)
             say(f"stopped at step {state.step}: {state.samples} samples, "
                 f"{state.seconds:.0f} s of training in all; checkpoint {ckpt}")

@@ -9,6 +9,7 @@ which the symmetry Map operator was applied (:mod:`spdpose.train.deformnet_data`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -37,6 +38,9 @@ LITE_CONFIG = DeformNetConfig(
     psp_out=32, color=32, geometry=(32, 32, 32), inst_global=(64, 256), cat_local=(32, 32, 32),
     cat_global=(64, 256), head=(256, 128))
 LITE_CROP = 96
+#: Arithmetic of the forward pass: ``fp32``, or ``bf16`` (autocast: convolutions and products
+#: in bfloat16, weights, losses and the optimiser in float32).
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -164,6 +168,22 @@ def make_batch(data: InstanceSet, idx: np.ndarray, priors: np.ndarray, settings:
             torch.from_numpy(data.models[idx]))
 
 
+def forward_losses(net: DeformNet, batch: tuple[torch.Tensor, ...],
+                   precision: str = "fp32") -> dict[str, torch.Tensor]:
+    """The network's forward pass on a :func:`make_batch` batch and :func:`spd_losses`.
+
+    With ``precision="bf16"`` the network runs under bfloat16 autocast; its outputs are taken
+    back to float32 before the softmax and the losses, which stay in float32 throughout.
+    """
+    points, img, choose, cat, prior, nocs, model = batch
+    img = img.contiguous(memory_format=torch.channels_last)
+    autocast = (torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16"
+                else contextlib.nullcontext())
+    with autocast:
+        assign, deltas = net(points, img, choose, cat, prior)
+    return spd_losses(assign.float(), deltas.float(), prior, nocs, model)
+
+
 def learning_rate(step: int, settings: TrainSettings) -> float:
     """Cosine decay from ``lr`` to ``lr * lr_floor`` over ``steps``."""
     t = min(step / max(settings.steps, 1), 1.0)
@@ -182,8 +202,8 @@ class TrainState:
 
 def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                     settings: TrainSettings, cfg: DeformNetConfig = LITE_CONFIG,
-                    crop_size: int = LITE_CROP, threads: int = 0, save_every_s: float = 300.0,
-                    max_seconds: float | None = None, log=None
+                    crop_size: int = LITE_CROP, threads: int = 0, precision: str = "fp32",
+                    save_every_s: float = 300.0, max_seconds: float | None = None, log=None
                     ) -> tuple[DeformNet, TrainState, TrainSettings]:
     """Train (or resume) until ``settings.steps`` or ``max_seconds`` of this call.
 
@@ -195,13 +215,20 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         priors: (n_cat, nv, 3) float32.
         checkpoint: resumed from when it exists; written atomically every ``save_every_s``
             seconds, at the end and on an interrupt.
+        precision: one of :data:`PRECISIONS`. ``bf16`` is a speed option of this call only
+            (not saved with the settings, so a run may switch between calls): about 1.5x
+            faster steps on CPUs with AMX or AVX-512 BF16, gradients within a few per cent of
+            float32's (BENCHMARKS.md, "Training in bfloat16").
 
     Returns:
         The network, where the run stands, and the settings it ran with.
 
     Raises:
-        ValueError: the checkpoint holds another network configuration or crop size.
+        ValueError: the checkpoint holds another network configuration or crop size, or
+            ``precision`` is not one of :data:`PRECISIONS`.
     """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(settings.seed)
@@ -218,6 +245,9 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
         ckpt.extra["settings"] = asdict(settings)
     priors = np.ascontiguousarray(priors, np.float32)
+    # oneDNN's convolutions run faster on NHWC tensors, in both precisions; the returned network
+    # is converted back so that export and callers see ordinary tensors.
+    net.to(memory_format=torch.channels_last)
     net.train()
     state = ckpt.state
     running: dict[str, float] = {}
@@ -229,8 +259,7 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         points, img, choose, cat, prior, nocs, model = make_batch(data, idx, priors, settings, rng)
         for group in opt.param_groups:
             group["lr"] = learning_rate(state["step"], settings)
-        assign, deltas = net(points, img, choose, cat, prior)
-        losses = spd_losses(assign, deltas, prior, nocs, model)
+        losses = forward_losses(net, (points, img, choose, cat, prior, nocs, model), precision)
         opt.zero_grad()
         losses["total"].backward()
         opt.step()
@@ -248,6 +277,7 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                 f"deform {avg['deform']:.4f}")
 
     run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
+    net.to(memory_format=torch.contiguous_format)
     return net, TrainState(**state), settings
 
 
