@@ -23,49 +23,33 @@ Prints JSON on stdout.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import time
-from pathlib import Path
 
+import heldout_checkpoint  # sibling module: run as python benchmarks/bench_train_precision.py
 import numpy as np
-
-PRIORS = Path(__file__).resolve().parents[1] / "models" / "priors" / "priors_synth.npy"
 
 
 def main() -> None:  # noqa: D103
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folder", type=Path)
-    ap.add_argument("checkpoint", type=Path)
-    ap.add_argument("--cache", type=Path, required=True,
-                    help="folder for the cut instances (reused when it matches)")
+    ap = heldout_checkpoint.parser(__doc__)
     ap.add_argument("--rounds", type=int, default=12)
     ap.add_argument("--batches", type=int, default=8)
-    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     import torch
 
-    from spdpose.train.deformnet_data import build_instances
     from spdpose.train.deformnet_train import (
         TrainSettings,
         forward_losses,
         make_batch,
         spd_losses,
     )
-    from spdpose.train.network import DeformNet, DeformNetConfig
 
-    torch.set_num_threads(args.threads)
-    saved = torch.load(args.checkpoint, weights_only=True)
+    saved, data, priors = heldout_checkpoint.load(args)
     settings = TrainSettings(**saved["settings"])
-    data = build_instances([args.folder], args.cache, crop_size=int(saved["crop_size"]),
-                           workers=2)
-    priors = np.load(PRIORS, allow_pickle=False).astype(np.float32)
 
-    def network(channels_last: bool) -> DeformNet:
-        net = DeformNet(DeformNetConfig.from_dict(saved["config"]), select_rows=True)
-        net.load_state_dict(saved["model"])
-        net.train()
+    def network(channels_last: bool):
+        net = heldout_checkpoint.network(saved, train=True)
         return net.to(memory_format=torch.channels_last) if channels_last else net
 
     def batch(k: int) -> tuple:

@@ -22,24 +22,15 @@ the other, the two sides' depth and colour look alike to the network.
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
+import heldout_checkpoint  # sibling module: run as python benchmarks/eval_nocs_spread.py
 import numpy as np
 
 #: Axis of the NOCS frame whose sign tells the sides of the category apart (reference-facts.md).
 FRONT_AXIS = {"camera": 2, "mug": 0, "laptop": 0}
 
-PRIORS = Path(__file__).resolve().parents[1] / "models" / "priors" / "priors_synth.npy"
-
 
 def main() -> None:  # noqa: D103
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folder", type=Path)
-    ap.add_argument("checkpoint", type=Path)
-    ap.add_argument("--cache", type=Path, required=True,
-                    help="folder for the cut instances (reused when it matches)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap = heldout_checkpoint.parser(__doc__)
     ap.add_argument("--by-view", action="store_true",
                     help="split camera, mug and laptop by the side they are seen from")
     args = ap.parse_args()
@@ -47,18 +38,10 @@ def main() -> None:  # noqa: D103
 
     from spdpose.align import umeyama
     from spdpose.categories import CATEGORIES
-    from spdpose.train.deformnet_data import build_instances
     from spdpose.train.deformnet_train import TrainSettings, make_batch, spd_losses
-    from spdpose.train.network import DeformNet, DeformNetConfig
 
-    torch.set_num_threads(args.threads)
-    saved = torch.load(args.checkpoint, weights_only=True)
-    crop = int(saved["crop_size"])
-    net = DeformNet(DeformNetConfig.from_dict(saved["config"]), select_rows=True)
-    net.load_state_dict(saved["model"])
-    net.eval()
-    data = build_instances([args.folder], args.cache, crop_size=crop, workers=2)
-    priors = np.load(PRIORS, allow_pickle=False)
+    saved, data, priors = heldout_checkpoint.load(args)
+    net = heldout_checkpoint.network(saved, train=False)
     settings = TrainSettings(train_points=1024, shift_m=0.0, colour_jitter=0.0)
     rng = np.random.default_rng(0)
     rows: dict[int, list[tuple[float, ...]]] = {c: [] for c in range(len(CATEGORIES))}
