@@ -142,6 +142,45 @@ def test_train_segmenter_command_and_detection(two_scenes, tmp_path):
     assert not (tmp_path / "bad.onnx").exists()
 
 
+def test_bf16_segmenter_losses_follow_float32_and_a_bf16_run_exports(two_scenes, tmp_path):
+    torch = pytest.importorskip("torch")
+    from spdpose.train.segmenter import (
+        RgbdSegNet,
+        SegSettings,
+        build_frames,
+        make_seg_batch,
+        segmenter_losses,
+    )
+
+    spec = RgbdInputSpec()
+    frames = build_frames([two_scenes], tmp_path / "c", spec)
+    settings = SegSettings(batch=2)
+    batch = make_seg_batch(frames, np.arange(2), spec, settings, np.random.default_rng(0))
+    torch.manual_seed(0)
+    net = RgbdSegNet(6).eval().to(memory_format=torch.channels_last)  # eval: fixed BN stats
+    found = {}
+    for precision in ("fp32", "bf16"):
+        net.zero_grad()
+        cls, bnd = segmenter_losses(net, batch, settings, None, precision)
+        (cls + bnd).backward()
+        found[precision] = (float(cls.detach()), float(bnd.detach()),
+                            torch.cat([p.grad.flatten() for p in net.parameters()]))
+    (c32, b32, g32), (c16, b16, g16) = found["fp32"], found["bf16"]
+    assert c16 == pytest.approx(c32, rel=0.01) and b16 == pytest.approx(b32, rel=0.01)
+    cosine = float(g16 @ g32 / (g16.norm() * g32.norm()))
+    assert cosine > 0.98 and not torch.equal(g16, g32)
+    # The command trains in bf16 and exports a file that matches its float32 weights.
+    out = tmp_path / "seg16.onnx"
+    res = run_cli("train", "segmenter", two_scenes, "-o", out, "--steps", "2", "--batch", "2",
+                  "--cache", tmp_path / "c", "--precision", "bf16")
+    assert res.exit_code == 0, res.stderr
+    assert open_segmenter(out).needs_depth
+    res = run_cli("train", "segmenter", two_scenes, "-o", tmp_path / "bad.onnx",
+                  "--cache", tmp_path / "c", "--precision", "half")
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'half'"
+
+
 def test_class_weights_against_hand_computed_frequencies():
     pytest.importorskip("torch")
     from spdpose.train.segmenter import class_weights

@@ -37,6 +37,18 @@ _CHECKPOINT = typer.Option(None, "--checkpoint", help="Resume from and save to t
 _MAX_MINUTES = typer.Option(None, "--max-minutes", help="Stop (checkpoint and export) after "
                             "this long; rerun to continue.")
 _THREADS = typer.Option(0, "--threads", help="PyTorch threads (0: its default).")
+_PRECISION = typer.Option(
+    "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
+    "(autocast; about 1.5x faster on CPUs with AMX or AVX-512 BF16).")
+
+
+def _check_precision(precision: str) -> None:
+    from spdpose.errors import InputError
+    from spdpose.train.precision import PRECISIONS
+
+    if precision not in PRECISIONS:
+        raise InputError("--precision", f"must be one of {', '.join(PRECISIONS)}, got "
+                         f"{precision!r}")
 _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
@@ -123,9 +135,7 @@ def register(app: typer.Typer) -> None:
                                          help="Observed points per instance during training."),
         max_minutes: float | None = _MAX_MINUTES,
         threads: int = _THREADS,
-        precision: str = typer.Option(
-            "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
-            "(autocast; about 1.5x faster on CPUs with AMX or AVX-512 BF16)."),
+        precision: str = _PRECISION,
         workers: int = typer.Option(2, "--workers", help="Processes cutting the instances."),
         seed: int = _SEED,
         log: Path | None = _LOG,
@@ -144,7 +154,6 @@ def register(app: typer.Typer) -> None:
             from spdpose.train.deformnet_train import (
                 LITE_CONFIG,
                 LITE_CROP,
-                PRECISIONS,
                 TrainSettings,
                 train_deformnet,
                 training_facts,
@@ -154,9 +163,7 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
                                  "(--train-points at least 32)")
-            if precision not in PRECISIONS:
-                raise InputError("--precision", f"must be one of {', '.join(PRECISIONS)}, got "
-                                 f"{precision!r}")
+            _check_precision(precision)
             _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
@@ -200,6 +207,7 @@ def register(app: typer.Typer) -> None:
         lr: float = typer.Option(2e-3, "--lr", help="Peak Adam learning rate (cosine decay)."),
         max_minutes: float | None = _MAX_MINUTES,
         threads: int = _THREADS,
+        precision: str = _PRECISION,
         workers: int = typer.Option(2, "--workers", help="Processes resizing the frames."),
         seed: int = _SEED,
         class_balance: float = typer.Option(
@@ -228,6 +236,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--steps/--batch", "must be at least 1")
             if not 0.0 <= class_balance <= 1.0:
                 raise InputError("--class-balance", f"must be in [0, 1], not {class_balance}")
+            _check_precision(precision)
             _check_scene_folders(list(data))
             say = _stamped_log(console, log)
 
@@ -236,14 +245,14 @@ def register(app: typer.Typer) -> None:
                                   workers=workers, log=say)
             if batch > len(frames.rgb):
                 raise InputError(data[0], f"only {len(frames.rgb)} frames for batches of {batch}")
-            say(f"{len(frames.rgb)} training frames")
+            say(f"{len(frames.rgb)} training frames; precision {precision}")
             settings = SegSettings(steps=steps, batch=batch, lr=lr, seed=seed,
                                    class_balance=class_balance)
             ckpt = checkpoint or output.with_suffix(".pt")
             with _interruptible(console, ckpt):
                 net, state = train_segmenter(
-                    frames, ckpt, spec, settings=settings, threads=threads, log=say,
-                    max_seconds=None if max_minutes is None else max_minutes * 60.0)
+                    frames, ckpt, spec, settings=settings, threads=threads, precision=precision,
+                    log=say, max_seconds=None if max_minutes is None else max_minutes * 60.0)
             say(f"stopped at step {state['step']}: {state['samples']} frames seen, "
                 f"{state['seconds']:.0f} s of training in all")
             diff = export_segmenter(net, output, spec, name=output.stem,

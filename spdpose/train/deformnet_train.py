@@ -9,7 +9,6 @@ which the symmetry Map operator was applied (:mod:`spdpose.train.deformnet_data`
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -23,6 +22,7 @@ from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
+from spdpose.train.precision import autocast, check_precision
 
 #: Loss weights of the paper.
 WEIGHT_CHAMFER = 5.0
@@ -38,9 +38,6 @@ LITE_CONFIG = DeformNetConfig(
     psp_out=32, color=32, geometry=(32, 32, 32), inst_global=(64, 256), cat_local=(32, 32, 32),
     cat_global=(64, 256), head=(256, 128))
 LITE_CROP = 96
-#: Arithmetic of the forward pass: ``fp32``, or ``bf16`` (autocast: convolutions and products
-#: in bfloat16, weights, losses and the optimiser in float32).
-PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -177,9 +174,7 @@ def forward_losses(net: DeformNet, batch: tuple[torch.Tensor, ...],
     """
     points, img, choose, cat, prior, nocs, model = batch
     img = img.contiguous(memory_format=torch.channels_last)
-    autocast = (torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16"
-                else contextlib.nullcontext())
-    with autocast:
+    with autocast(precision):
         assign, deltas = net(points, img, choose, cat, prior)
     return spd_losses(assign.float(), deltas.float(), prior, nocs, model)
 
@@ -215,20 +210,16 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         priors: (n_cat, nv, 3) float32.
         checkpoint: resumed from when it exists; written atomically every ``save_every_s``
             seconds, at the end and on an interrupt.
-        precision: one of :data:`PRECISIONS`. ``bf16`` is a speed option of this call only
-            (not saved with the settings, so a run may switch between calls): about 1.5x
-            faster steps on CPUs with AMX or AVX-512 BF16, gradients within a few per cent of
-            float32's (BENCHMARKS.md, "Training in bfloat16").
+        precision: ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
 
     Returns:
         The network, where the run stands, and the settings it ran with.
 
     Raises:
         ValueError: the checkpoint holds another network configuration or crop size, or
-            ``precision`` is not one of :data:`PRECISIONS`.
+            ``precision`` is unknown.
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(settings.seed)

@@ -36,6 +36,7 @@ from spdpose.rgbd_segmenter import (
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import map_frames, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
+from spdpose.train.precision import autocast, check_precision
 
 CACHE_VERSION = 1
 
@@ -239,10 +240,38 @@ def make_seg_batch(frames: SegFrames, idx: np.ndarray, spec: RgbdInputSpec,
             torch.from_numpy(np.stack(bnd_t)), torch.from_numpy(np.stack(wts)))
 
 
+def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings: SegSettings,
+                     weight: torch.Tensor | None, precision: str = "fp32"
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The class and boundary losses of a :func:`make_seg_batch` batch.
+
+    The network runs in ``precision`` (:mod:`spdpose.train.precision`); the losses are taken
+    in float32.
+
+    Args:
+        batch: input (B, 5, h, w), class targets (B, h, w) (-1: ignored), boundary targets
+            (B, h, w) and their weights (B, h, w).
+        weight: per-class weights of the cross-entropy (:func:`class_weights`) or None.
+    """
+    x, cls_t, bnd_t, wt = batch
+    with autocast(precision):
+        cls_logits, bnd_logits = net(x.contiguous(memory_format=torch.channels_last))
+    loss_cls = F.cross_entropy(cls_logits.float(), cls_t, weight=weight, ignore_index=-1)
+    per = F.binary_cross_entropy_with_logits(
+        bnd_logits[:, 0].float(), bnd_t, reduction="none",
+        pos_weight=torch.tensor(settings.boundary_pos_weight))
+    return loss_cls, (per * wt).sum() / wt.sum()
+
+
 def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
-                    settings: SegSettings, threads: int = 0, max_seconds: float | None = None,
-                    save_every_s: float = 300.0, log=None) -> tuple[RgbdSegNet, dict]:
-    """Train (or resume) the segmenter; returns the network and the run's state."""
+                    settings: SegSettings, threads: int = 0, precision: str = "fp32",
+                    max_seconds: float | None = None, save_every_s: float = 300.0,
+                    log=None) -> tuple[RgbdSegNet, dict]:
+    """Train (or resume) the segmenter; returns the network and the run's state.
+
+    ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
+    """
+    check_precision(precision)
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(settings.seed)
@@ -256,6 +285,8 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                                                 settings.class_balance))
         if log is not None:
             log("class weights " + " ".join(f"{w:.3f}" for w in weight.tolist()))
+    # oneDNN's convolutions run faster on NHWC tensors; the returned network is converted back.
+    net.to(memory_format=torch.channels_last)
     net.train()
     running = [0.0, 0.0, state["step"]]  # loss sums, step of the last log line
 
@@ -266,12 +297,8 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
         t = min(state["step"] / settings.steps, 1.0)
         for group in opt.param_groups:
             group["lr"] = settings.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
-        cls_logits, bnd_logits = net(x)
-        loss_cls = F.cross_entropy(cls_logits, cls_t, weight=weight, ignore_index=-1)
-        per = F.binary_cross_entropy_with_logits(
-            bnd_logits[:, 0], bnd_t, reduction="none",
-            pos_weight=torch.tensor(settings.boundary_pos_weight))
-        loss_bnd = (per * wt).sum() / wt.sum()
+        loss_cls, loss_bnd = segmenter_losses(net, (x, cls_t, bnd_t, wt), settings, weight,
+                                              precision)
         loss = loss_cls + settings.boundary_weight * loss_bnd
         opt.zero_grad()
         loss.backward()
@@ -287,6 +314,7 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
             running[:] = [0.0, 0.0, state["step"]]
 
     run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
+    net.to(memory_format=torch.contiguous_format)
     return net, state
 
 
