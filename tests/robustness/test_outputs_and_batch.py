@@ -65,7 +65,8 @@ def test_16_bit_colour_is_reduced_with_a_warning(frame):
     doc = _doc(res)
     warning = f"{frame['rgb']}: 16-bit colour reduced to 8 bits"
     assert warning in doc["warnings"]
-    assert f"warning: {warning}" in " ".join(res.stderr.split())
+    # The console folds a long path at any character, so compare without whitespace.
+    assert "".join(f"warning: {warning}".split()) in "".join(res.stderr.split())
     assert [o["status"] for o in doc["objects"]] == ["ok"] * 4
 
 
