@@ -40,17 +40,17 @@ _THREADS = typer.Option(0, "--threads", help="PyTorch threads (0: its default)."
 _PRECISION = typer.Option(
     "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
     "(autocast; about 1.5x faster on CPUs with AMX or AVX-512 BF16).")
+_SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
+_LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
 
 def _check_precision(precision: str) -> None:
     from spdpose.errors import InputError
-    from spdpose.train.precision import PRECISIONS
+    from spdpose.train.precision import precision_problem
 
-    if precision not in PRECISIONS:
-        raise InputError("--precision", f"must be one of {', '.join(PRECISIONS)}, got "
-                         f"{precision!r}")
-_SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
-_LOG = typer.Option(None, "--log", help="Append progress lines here.")
+    problem = precision_problem(precision)
+    if problem is not None:
+        raise InputError("--precision", problem)
 
 
 def _stamped_log(console, log: Path | None):

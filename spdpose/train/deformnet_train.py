@@ -22,7 +22,7 @@ from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
-from spdpose.train.precision import autocast, check_precision
+from spdpose.train.precision import autocast, channels_last, check_precision
 
 #: Loss weights of the paper.
 WEIGHT_CHAMFER = 5.0
@@ -236,9 +236,6 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
         ckpt.extra["settings"] = asdict(settings)
     priors = np.ascontiguousarray(priors, np.float32)
-    # oneDNN's convolutions run faster on NHWC tensors, in both precisions; the returned network
-    # is converted back so that export and callers see ordinary tensors.
-    net.to(memory_format=torch.channels_last)
     net.train()
     state = ckpt.state
     running: dict[str, float] = {}
@@ -267,8 +264,9 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                 f"{avg['chamfer']:.5f} corr {avg['corr']:.4f} entropy {avg['entropy']:.3f} "
                 f"deform {avg['deform']:.4f}")
 
-    run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
-    net.to(memory_format=torch.contiguous_format)
+    with channels_last(net):
+        run_steps(ckpt, settings.steps, step, max_seconds=max_seconds,
+                  save_every_s=save_every_s)
     return net, TrainState(**state), settings
 
 

@@ -1,4 +1,5 @@
-"""The arithmetic of a training step's forward pass: float32, or bfloat16 autocast.
+"""The arithmetic of a training step's forward pass (float32, or bfloat16 autocast) and the
+tensor layout the trainers use in both (channels-last).
 
 ``bf16`` runs convolutions and matrix products in bfloat16 while the weights, the losses and
 the optimiser stay in float32 (PyTorch's mixed precision; bfloat16 has float32's exponent range,
@@ -11,6 +12,7 @@ option is slower, not wrong.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator
 
 import torch
 
@@ -18,10 +20,18 @@ import torch
 PRECISIONS = ("fp32", "bf16")
 
 
+def precision_problem(precision: str) -> str | None:
+    """Why ``precision`` is refused ("must be one of fp32, bf16, got ..."), or None."""
+    if precision in PRECISIONS:
+        return None
+    return f"must be one of {', '.join(PRECISIONS)}, got {precision!r}"
+
+
 def check_precision(precision: str) -> str:
     """``precision`` itself; ValueError when it is not one of :data:`PRECISIONS`."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    problem = precision_problem(precision)
+    if problem is not None:
+        raise ValueError(f"precision {problem}")
     return precision
 
 
@@ -32,3 +42,17 @@ def autocast(precision: str) -> contextlib.AbstractContextManager:
     if check_precision(precision) == "bf16":
         return torch.autocast("cpu", dtype=torch.bfloat16)
     return contextlib.nullcontext()
+
+
+@contextlib.contextmanager
+def channels_last(net: torch.nn.Module) -> Iterator[torch.nn.Module]:
+    """Hold ``net``'s weights as channels-last (NHWC) tensors inside the block: oneDNN's
+    convolutions run faster on them, in both precisions. On leaving, ordinary tensors again, so
+    that export and callers see those. The parameters stay the same objects (an optimiser made
+    before keeps working).
+    """
+    net.to(memory_format=torch.channels_last)
+    try:
+        yield net
+    finally:
+        net.to(memory_format=torch.contiguous_format)

@@ -36,7 +36,7 @@ from spdpose.rgbd_segmenter import (
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import map_frames, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
-from spdpose.train.precision import autocast, check_precision
+from spdpose.train.precision import autocast, channels_last, check_precision
 
 CACHE_VERSION = 1
 
@@ -285,8 +285,6 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                                                 settings.class_balance))
         if log is not None:
             log("class weights " + " ".join(f"{w:.3f}" for w in weight.tolist()))
-    # oneDNN's convolutions run faster on NHWC tensors; the returned network is converted back.
-    net.to(memory_format=torch.channels_last)
     net.train()
     running = [0.0, 0.0, state["step"]]  # loss sums, step of the last log line
 
@@ -313,8 +311,9 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                 f"boundary {running[1] / n:.4f}")
             running[:] = [0.0, 0.0, state["step"]]
 
-    run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
-    net.to(memory_format=torch.contiguous_format)
+    with channels_last(net):
+        run_steps(ckpt, settings.steps, step, max_seconds=max_seconds,
+                  save_every_s=save_every_s)
     return net, state
 
 
