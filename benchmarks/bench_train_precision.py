@@ -3,19 +3,25 @@
 Usage:
 
     .venv/bin/python benchmarks/bench_train_precision.py HELDOUT_DIR CHECKPOINT --cache DIR \
-        [--segmenter SEG_CHECKPOINT --segmenter-cache DIR] [--rounds 12] [--batches 8]
+        [--segmenter SEG_CHECKPOINT --segmenter-cache DIR] [--classifier CLS_CHECKPOINT] \
+        [--shapes SHAPES_DIR] [--rounds 12] [--batches 8]
 
 ``CHECKPOINT`` is a DeformNet training checkpoint; its batches are cut by ``make_batch`` from the
 instances of ``HELDOUT_DIR`` with the checkpoint's own training settings (points per instance,
 jitter). With ``--segmenter``, the same two parts run for a segmenter checkpoint on batches
-that ``make_seg_batch`` cuts from the frames of ``HELDOUT_DIR``.
+that ``make_seg_batch`` cuts from the frames of ``HELDOUT_DIR``; with ``--classifier``, for an
+instance-classifier checkpoint on batches that ``make_classifier_batch`` cuts from the same
+instances as the DeformNet's; with ``--shapes`` (a ``spdpose synth shapes`` folder), for the
+priors autoencoder at a seeded initialisation (no checkpoint of it is kept) on batches of 32
+shapes, as ``spdpose train priors`` draws them.
 
 - **Speed.** One optimiser step (forward, losses, backward, Adam) at the checkpoint's weights,
   timed for three variants interleaved in rounds so that all see the same load: the trainer
   before ``--precision`` (float32 on ordinary NCHW tensors), float32 on channels-last tensors
   and bfloat16 autocast on channels-last tensors (the two ``--precision`` choices of
-  ``spdpose train deformnet`` and ``spdpose train segmenter``). Medians over the rounds after
-  the first two.
+  ``spdpose train deformnet``, ``segmenter`` and ``classifier``). The autoencoder's tensors
+  have no image layout: its variants are float32 and bfloat16 only. Medians over the rounds
+  after the first two.
 - **Gradients.** At the checkpoint's weights (train mode, the same dropout draws), the
   gradient of the loss in bfloat16 against float32 on the same batch: cosine, and the norm of
   the difference over the float32 norm. For scale, the cosine between the float32 gradients of
@@ -42,15 +48,17 @@ def measure(network, batch, losses_of, nchw_loss, *, rounds: int, batches: int) 
         network: ``network(channels_last)`` -> a fresh copy at the checkpoint's weights.
         batch: ``batch(k)`` -> the k-th batch.
         losses_of: ``losses_of(net, batch, precision)`` -> the scalar loss the trainer minimises.
-        nchw_loss: ``nchw_loss(net, batch)`` -> the same loss as the trainer before --precision.
+        nchw_loss: ``nchw_loss(net, batch)`` -> the same loss as the trainer before --precision,
+            or None where there is no image layout to compare.
     """
     import torch
 
     variants = {
-        "fp32_nchw": (network(False), nchw_loss),
         "fp32": (network(True), lambda net, b: losses_of(net, b, "fp32")),
         "bf16": (network(True), lambda net, b: losses_of(net, b, "bf16")),
     }
+    if nchw_loss is not None:
+        variants = {"fp32_nchw": (network(False), nchw_loss), **variants}
     opts = {k: torch.optim.Adam(v[0].parameters(), lr=1e-5) for k, v in variants.items()}
     times: dict[str, list[float]] = {k: [] for k in variants}
     for r in range(rounds):
@@ -90,9 +98,10 @@ def measure(network, batch, losses_of, nchw_loss, *, rounds: int, batches: int) 
     def med(key: str) -> float:
         return statistics.median(r[key] for r in rows if r[key] is not None)
 
+    base = "fp32_nchw" if "fp32_nchw" in speed else "fp32"
     return {
         "step_ms_median": speed,
-        "speed_up_vs_fp32_nchw": {k: speed["fp32_nchw"] / v for k, v in speed.items()},
+        f"speed_up_vs_{base}": {k: speed[base] / v for k, v in speed.items()},
         "gradients": {"cosine_median": med("cosine"),
                       "cosine_min": min(r["cosine"] for r in rows),
                       "relative_difference_median": med("relative_difference"),
@@ -102,6 +111,19 @@ def measure(network, batch, losses_of, nchw_loss, *, rounds: int, batches: int) 
                       "cosine_between_batches_median": med("cosine_previous_batch"),
                       "batches": rows},
     }
+
+
+def _from_checkpoint(make, weights: dict):
+    """``network(channels_last)`` -> a fresh ``make()`` in train mode holding ``weights``."""
+    import torch
+
+    def network(channels_last: bool):
+        net = make()
+        net.load_state_dict(weights)
+        net.train()
+        return net.to(memory_format=torch.channels_last) if channels_last else net
+
+    return network
 
 
 def deformnet_problem(args):
@@ -158,11 +180,7 @@ def segmenter_problem(args):
         weight = torch.from_numpy(class_weights(frames.classes, len(CATEGORIES) + 1,
                                                 settings.class_balance))
 
-    def network(channels_last: bool):
-        net = RgbdSegNet(len(CATEGORIES))
-        net.load_state_dict(saved["model"])
-        net.train()
-        return net.to(memory_format=torch.channels_last) if channels_last else net
+    network = _from_checkpoint(lambda: RgbdSegNet(len(CATEGORIES)), saved["model"])
 
     def batch(k: int) -> tuple:
         rng = np.random.default_rng([7, k])
@@ -187,11 +205,77 @@ def segmenter_problem(args):
     return network, batch, losses_of, nchw_loss, facts
 
 
+def classifier_problem(args):
+    """(network, batch, losses_of, nchw_loss, facts) of the classifier checkpoint."""
+    import torch
+    from torch.nn import functional as F  # noqa: N812 - the usual alias
+
+    from spdpose.categories import CATEGORIES
+    from spdpose.instance_classifier import ClassifierSpec
+    from spdpose.train.classifier import (
+        ClassifierSettings,
+        InstanceClassifierNet,
+        classifier_loss,
+        make_classifier_batch,
+    )
+
+    saved = torch.load(args.classifier, weights_only=True)
+    settings = ClassifierSettings(**saved["settings"])
+    spec = ClassifierSpec(**saved["spec"])
+    _, data, _ = heldout_checkpoint.load(args)
+    if data.crops.shape[1] != spec.crop_size:
+        raise SystemExit(f"the DeformNet's cut is {data.crops.shape[1]} px, the classifier's "
+                         f"{spec.crop_size} px")
+
+    network = _from_checkpoint(lambda: InstanceClassifierNet(len(CATEGORIES)), saved["model"])
+
+    def batch(k: int) -> tuple:
+        rng = np.random.default_rng([7, k])
+        idx = rng.integers(0, len(data), size=settings.batch)
+        return make_classifier_batch(data, idx, spec, rng, colour_gain=settings.colour_gain)
+
+    def nchw_loss(net, b):
+        image, shape, truth = b
+        return F.cross_entropy(net(image, shape), truth, label_smoothing=settings.label_smoothing)
+
+    facts = {"checkpoint": str(args.classifier), "step": saved["state"]["step"],
+             "batch": settings.batch, "crop": spec.crop_size}
+    return (network, batch, lambda net, b, p: classifier_loss(net, b, settings, p), nchw_loss,
+            facts)
+
+
+def priors_problem(args):
+    """(network, batch, losses_of, None, facts) of the priors autoencoder."""
+    import torch
+
+    from spdpose.train.priors import PointAutoencoder, load_collection, priors_loss, subsample_shapes
+
+    shapes = np.concatenate(list(load_collection(args.shapes).values()))
+    torch.manual_seed(0)
+    state = PointAutoencoder(1024).state_dict()
+
+    def network(channels_last: bool):  # noqa: ARG001 - no image layout here
+        net = PointAutoencoder(1024)
+        net.load_state_dict(state)
+        return net.train()
+
+    def batch(k: int) -> torch.Tensor:
+        rng = np.random.default_rng([7, k])
+        return torch.from_numpy(subsample_shapes(shapes[rng.choice(len(shapes), 32)], 1024, rng))
+
+    facts = {"shapes": str(args.shapes), "n_shapes": len(shapes), "batch": 32,
+             "initialisation": "torch.manual_seed(0)"}
+    return network, batch, priors_loss, None, facts
+
+
 def main() -> None:  # noqa: D103
     ap = heldout_checkpoint.parser(__doc__)
     ap.add_argument("--segmenter", type=Path, help="a segmenter training checkpoint too")
     ap.add_argument("--segmenter-cache", type=Path,
                     help="folder for the segmenter's resized frames (with --segmenter)")
+    ap.add_argument("--classifier", type=Path, help="an instance-classifier checkpoint too")
+    ap.add_argument("--shapes", type=Path,
+                    help="a `spdpose synth shapes` folder: the priors autoencoder too")
     ap.add_argument("--rounds", type=int, default=12)
     ap.add_argument("--batches", type=int, default=8)
     args = ap.parse_args()
@@ -200,6 +284,10 @@ def main() -> None:  # noqa: D103
     problems = {"deformnet": deformnet_problem}
     if args.segmenter is not None:
         problems["segmenter"] = segmenter_problem
+    if args.classifier is not None:
+        problems["classifier"] = classifier_problem
+    if args.shapes is not None:
+        problems["priors"] = priors_problem
     report = {"threads": args.threads, "rounds": args.rounds}
     for name, make in problems.items():
         network, batch, losses_of, nchw_loss, facts = make(args)

@@ -24,6 +24,7 @@ from spdpose.nocs_files import read_instance_mask
 from spdpose.preprocess import crop_window, mask_bbox, sample_choose, valid_indices
 
 from .cli_runner import run_cli
+from .precision_check import assert_bf16_follows_fp32
 
 
 def test_evenly_spaced_sampling_spreads_and_wraps():
@@ -135,6 +136,38 @@ def test_training_cut_encodes_like_inference(scenes, trained):
         np.testing.assert_allclose(shape[0].numpy(), want_shape, rtol=1e-4, atol=1e-6)
         compared += 1
     assert compared >= 1
+
+
+def test_bf16_classifier_loss_follows_float32_and_a_bf16_run_exports(scenes, trained,
+                                                                      tmp_path):
+    torch = pytest.importorskip("torch")
+    from spdpose.train.classifier import (
+        ClassifierSettings,
+        InstanceClassifierNet,
+        classifier_loss,
+        make_classifier_batch,
+    )
+    from spdpose.train.deformnet_data import build_instances
+
+    data = build_instances([scenes], trained.parent / "cache", crop_size=96, seed=0)
+    spec, settings = ClassifierSpec(), ClassifierSettings()
+    batch = make_classifier_batch(data, np.arange(min(8, len(data))), spec,
+                                  np.random.default_rng(0), augment=False)
+    torch.manual_seed(0)
+    # eval: fixed batch-norm statistics and no dropout, so that only the arithmetic differs
+    net = InstanceClassifierNet(6).eval().to(memory_format=torch.channels_last)
+    assert_bf16_follows_fp32(net, lambda p: (classifier_loss(net, batch, settings, p),))
+    # The command trains in bf16 and exports a file that loads as a classifier.
+    out = tmp_path / "cls16.onnx"
+    res = run_cli("train", "classifier", scenes, "-o", out, "--steps", "2", "--batch", "4",
+                  "--cache", trained.parent / "cache", "--workers", "1", "--precision", "bf16")
+    assert res.exit_code == 0, res.stderr
+    assert load_classifier(out).spec == spec
+    res = run_cli("train", "classifier", scenes, "-o", tmp_path / "bad.onnx",
+                  "--cache", trained.parent / "cache", "--precision", "fp16")
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'fp16'"
+    assert not (tmp_path / "bad.onnx").exists()
 
 
 def test_trained_file_matches_its_checkpoint_and_contract(scenes, trained):

@@ -18,6 +18,7 @@ from spdpose.rgbd_segmenter import (
 from spdpose.segment import OnnxSegmenter, open_segmenter
 
 from .cli_runner import run_cli
+from .precision_check import assert_bf16_follows_fp32
 from .scenes import copy_with_blank_depth
 
 
@@ -158,17 +159,7 @@ def test_bf16_segmenter_losses_follow_float32_and_a_bf16_run_exports(two_scenes,
     batch = make_seg_batch(frames, np.arange(2), spec, settings, np.random.default_rng(0))
     torch.manual_seed(0)
     net = RgbdSegNet(6).eval().to(memory_format=torch.channels_last)  # eval: fixed BN stats
-    found = {}
-    for precision in ("fp32", "bf16"):
-        net.zero_grad()
-        cls, bnd = segmenter_losses(net, batch, settings, None, precision)
-        (cls + bnd).backward()
-        found[precision] = (float(cls.detach()), float(bnd.detach()),
-                            torch.cat([p.grad.flatten() for p in net.parameters()]))
-    (c32, b32, g32), (c16, b16, g16) = found["fp32"], found["bf16"]
-    assert c16 == pytest.approx(c32, rel=0.01) and b16 == pytest.approx(b32, rel=0.01)
-    cosine = float(g16 @ g32 / (g16.norm() * g32.norm()))
-    assert cosine > 0.98 and not torch.equal(g16, g32)
+    assert_bf16_follows_fp32(net, lambda p: segmenter_losses(net, batch, settings, None, p))
     # The command trains in bf16 and exports a file that matches its float32 weights.
     out = tmp_path / "seg16.onnx"
     res = run_cli("train", "segmenter", two_scenes, "-o", out, "--steps", "2", "--batch", "2",

@@ -20,6 +20,7 @@ from spdpose.train.deformnet_train import (  # noqa: E402
 )
 
 from .cli_runner import run_cli  # noqa: E402
+from .precision_check import assert_bf16_follows_fp32  # noqa: E402
 from .scenes import copy_with_blank_depth  # noqa: E402
 
 
@@ -217,17 +218,7 @@ def test_bf16_training_follows_the_float32_gradients(tiny_scenes, tmp_path):
     torch.manual_seed(0)
     net = DeformNet(LITE_CONFIG, select_rows=True).eval()  # eval: no dropout draws
     net.to(memory_format=torch.channels_last)
-    found = {}
-    for precision in ("fp32", "bf16"):
-        net.zero_grad()
-        losses = forward_losses(net, batch, precision)
-        losses["total"].backward()
-        found[precision] = (float(losses["total"].detach()),
-                            torch.cat([p.grad.flatten() for p in net.parameters()]))
-    (l32, g32), (l16, g16) = found["fp32"], found["bf16"]
-    assert abs(l16 - l32) < 0.01 * l32
-    cosine = float(g16 @ g32 / (g16.norm() * g32.norm()))
-    assert cosine > 0.98 and not torch.equal(g16, g32)  # close, and really another arithmetic
+    assert_bf16_follows_fp32(net, lambda p: (forward_losses(net, batch, p)["total"],))
     # A bf16 run trains, keeps float32 weights in its checkpoint and hands back an ordinary net.
     run, state, _ = train_deformnet(data, priors, tmp_path / "bf16.pt", precision="bf16",
                                     settings=TrainSettings(steps=2, batch=2, train_points=64))

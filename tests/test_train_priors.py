@@ -1,4 +1,5 @@
-"""Shape priors: the Chamfer distance, one tiny training run through the CLI, resume."""
+"""Shape priors: the Chamfer distance, one tiny training run through the CLI, resume (in
+bfloat16), and bfloat16 gradients against float32."""
 
 import json
 
@@ -10,6 +11,7 @@ torch = pytest.importorskip("torch")
 from spdpose.train.chamfer import chamfer_numpy, chamfer_torch  # noqa: E402
 
 from .cli_runner import run_cli  # noqa: E402
+from .precision_check import assert_bf16_follows_fp32  # noqa: E402
 
 
 def test_chamfer_hand_computed():
@@ -44,13 +46,33 @@ def test_train_priors_tiny_run_and_resume(tiny_collection, tmp_path):
     assert set(report["chamfer_prior"]) == {"bottle", "bowl", "camera", "can", "laptop", "mug"}
     assert report["n_shapes"]["mug"] == 3 and report["epochs"] == 1
     assert torch.load(ckpt, weights_only=True)["epoch"] == 1
+    # resumed, in bfloat16 this time: the precision is an option of the call, not of the run
     res = run_cli("train", "priors", tiny_collection, "-o", out, "--epochs", "2", "--batch", "9",
-                  "--checkpoint", ckpt)
-    assert res.exit_code == 0
-    assert "epoch 2/2" in res.stderr and "epoch 1/2" not in res.stderr  # resumed
-    assert torch.load(ckpt, weights_only=True)["epoch"] == 2
+                  "--checkpoint", ckpt, "--precision", "bf16")
+    assert res.exit_code == 0, res.stderr
+    assert "epoch 2/2" in res.stderr and "epoch 1/2" not in res.stderr
+    saved = torch.load(ckpt, weights_only=True)
+    assert saved["epoch"] == 2
+    assert all(v.dtype == torch.float32 for v in saved["model"].values())
+    priors = np.load(out)
+    assert priors.dtype == np.float32 and np.isfinite(priors).all()
 
 
 def test_not_a_collection(tmp_path):
     res = run_cli("train", "priors", tmp_path, "-o", tmp_path / "p.npy")
     assert res.exit_code == 2 and "not a shape collection" in res.stderr
+
+
+def test_bf16_priors_loss_follows_float32(tiny_collection, tmp_path):
+    from spdpose.train.priors import PointAutoencoder, load_collection, priors_loss
+
+    data = load_collection(tiny_collection)
+    x = torch.from_numpy(np.concatenate([data[c][:2, :1024] for c in sorted(data)]))
+    torch.manual_seed(0)
+    model = PointAutoencoder(1024)
+    assert_bf16_follows_fp32(model, lambda p: (priors_loss(model, x, p),))
+    res = run_cli("train", "priors", tiny_collection, "-o", tmp_path / "bad.npy",
+                  "--precision", "fp16")
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'fp16'"
+    assert not (tmp_path / "bad.npy").exists()

@@ -39,7 +39,7 @@ _MAX_MINUTES = typer.Option(None, "--max-minutes", help="Stop (checkpoint and ex
 _THREADS = typer.Option(0, "--threads", help="PyTorch threads (0: its default).")
 _PRECISION = typer.Option(
     "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
-    "(autocast; about 1.5x faster on CPUs with AMX or AVX-512 BF16).")
+    "(autocast; 1.2-3.3x faster per step, by network, on CPUs with AMX or AVX-512 BF16).")
 _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
@@ -93,6 +93,7 @@ def register(app: typer.Typer) -> None:
         seed: int = _SEED,
         checkpoint: Path | None = typer.Option(
             None, "--checkpoint", help="Resume from and save to this file every epoch."),
+        precision: str = _PRECISION,
         log: Path | None = _LOG,
     ) -> None:
         """Shape priors as in the paper: an autoencoder over the collection; each category's
@@ -108,10 +109,11 @@ def register(app: typer.Typer) -> None:
 
             if epochs < 1 or batch < 1:
                 raise InputError("--epochs/--batch", "must be at least 1")
+            _check_precision(precision)
             say = _stamped_log(console, log)
 
             report = train_priors(shapes, output, epochs=epochs, batch=batch, lr=lr, seed=seed,
-                                  checkpoint=checkpoint, log=say)
+                                  checkpoint=checkpoint, precision=precision, log=say)
             for cat, value in report.chamfer_prior.items():
                 say(f"{cat}: Chamfer prior {value:.5f}, nearest-to-mean instance "
                     f"{report.chamfer_nearest_to_mean[cat]:.5f}, reconstruction "
@@ -277,6 +279,7 @@ def register(app: typer.Typer) -> None:
         lr: float = typer.Option(1e-3, "--lr", help="Peak AdamW learning rate (cosine decay)."),
         max_minutes: float | None = _MAX_MINUTES,
         threads: int = _THREADS,
+        precision: str = _PRECISION,
         workers: int = typer.Option(2, "--workers", help="Processes cutting the instances."),
         seed: int = _SEED,
         attach_to: Path | None = typer.Option(
@@ -306,6 +309,7 @@ def register(app: typer.Typer) -> None:
 
             if steps < 1 or batch < 1:
                 raise InputError("--steps/--batch", "must be at least 1")
+            _check_precision(precision)
             _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
                 from spdpose.rgbd_segmenter import check_attachable
@@ -316,12 +320,14 @@ def register(app: typer.Typer) -> None:
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
                                         crop_size=spec.crop_size, seed=seed, workers=workers,
                                         log=say)
-            say(f"{len(instances)} training instances from {len(data)} folder(s)")
+            say(f"{len(instances)} training instances from {len(data)} folder(s); "
+                f"precision {precision}")
             settings = ClassifierSettings(steps=steps, batch=batch, lr=lr, seed=seed)
             ckpt = checkpoint or output.with_suffix(".pt")
             with _interruptible(console, ckpt):
                 net, state = train_classifier(
-                    instances, ckpt, spec, settings=settings, threads=threads, log=say,
+                    instances, ckpt, spec, settings=settings, threads=threads,
+                    precision=precision, log=say,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0)
             say(f"stopped at step {state['step']}: {state['samples']} instances seen, "
                 f"{state['seconds']:.0f} s of training in all")

@@ -33,6 +33,7 @@ from spdpose.preprocess import normalise_crop, sample_choose
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.onnx_export import export_verified
+from spdpose.train.precision import autocast, channels_last, check_precision
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -115,11 +116,28 @@ def accuracy(net: InstanceClassifierNet, data: InstanceSet, spec: ClassifierSpec
     return float(np.trace(confusion) / max(confusion.sum(), 1)), confusion
 
 
+def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
+                    settings: ClassifierSettings, precision: str = "fp32") -> torch.Tensor:
+    """The label-smoothed cross-entropy of one batch from :func:`make_classifier_batch`.
+
+    The network runs in ``precision`` (:mod:`spdpose.train.precision`); the loss is taken in
+    float32.
+    """
+    image, shape, truth = batch
+    with autocast(precision):
+        logits = net(image.contiguous(memory_format=torch.channels_last), shape)
+    return F.cross_entropy(logits.float(), truth, label_smoothing=settings.label_smoothing)
+
+
 def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, *,
-                     settings: ClassifierSettings, threads: int = 0,
+                     settings: ClassifierSettings, threads: int = 0, precision: str = "fp32",
                      max_seconds: float | None = None, save_every_s: float = 300.0,
                      log=None) -> tuple[InstanceClassifierNet, dict]:
-    """Train (or resume) the classifier; returns the network and the run's state."""
+    """Train (or resume) the classifier; returns the network and the run's state.
+
+    ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
+    """
+    check_precision(precision)
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(settings.seed)
@@ -133,13 +151,11 @@ def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, 
     def step() -> None:
         rng = np.random.default_rng([settings.seed, state["step"]])
         idx = rng.integers(0, len(data), size=settings.batch)
-        image, shape, truth = make_classifier_batch(data, idx, spec, rng,
-                                                    colour_gain=settings.colour_gain)
+        batch = make_classifier_batch(data, idx, spec, rng, colour_gain=settings.colour_gain)
         t = min(state["step"] / settings.steps, 1.0)
         for group in opt.param_groups:
             group["lr"] = settings.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
-        loss = F.cross_entropy(net(image, shape), truth,
-                               label_smoothing=settings.label_smoothing)
+        loss = classifier_loss(net, batch, settings, precision)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -151,7 +167,9 @@ def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, 
                 f"{running[0] / (state['step'] - running[1]):.4f}")
             running[:] = [0.0, state["step"]]
 
-    run_steps(ckpt, settings.steps, step, max_seconds=max_seconds, save_every_s=save_every_s)
+    with channels_last(net):
+        run_steps(ckpt, settings.steps, step, max_seconds=max_seconds,
+                  save_every_s=save_every_s)
     return net, state
 
 

@@ -3,7 +3,8 @@ tensor layout the trainers use in both (channels-last).
 
 ``bf16`` runs convolutions and matrix products in bfloat16 while the weights, the losses and
 the optimiser stay in float32 (PyTorch's mixed precision; bfloat16 has float32's exponent range,
-so no loss scaling is needed). On CPUs with AMX or AVX-512 BF16 a step is about 1.5x faster
+so no loss scaling is needed). On CPUs with AMX or AVX-512 BF16 a step is 1.16x (priors
+autoencoder, whose float32 Chamfer distance dominates) to 3.3x (classifier) faster
 (BENCHMARKS.md, "Training in bfloat16"). It is a speed option of one call, not part of a run's
 saved settings: a run may switch between calls. Elsewhere oneDNN emulates bfloat16 and the
 option is slower, not wrong.

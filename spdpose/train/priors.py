@@ -22,6 +22,7 @@ from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
 from spdpose.images import load_npy
 from spdpose.train.chamfer import chamfer_numpy, chamfer_torch
+from spdpose.train.precision import autocast, check_precision
 
 
 class PointAutoencoder(nn.Module):
@@ -95,23 +96,42 @@ def load_collection(folder: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def _subsample(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+def subsample_shapes(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """(B, P, 3) -> (B, n, 3), a random subset of each shape's points."""
     idx = np.stack([rng.choice(pts.shape[1], n, replace=pts.shape[1] < n) for _ in range(len(pts))])
     return np.take_along_axis(pts, idx[:, :, None], axis=1)
 
 
+def priors_loss(model: PointAutoencoder, points: torch.Tensor,
+                precision: str = "fp32") -> torch.Tensor:
+    """Mean Chamfer distance between ``points`` (B, N, 3) and their reconstructions.
+
+    The autoencoder runs in ``precision`` (:mod:`spdpose.train.precision`); the Chamfer
+    distance is taken in float32.
+    """
+    with autocast(precision):
+        decoded = model(points)
+    return chamfer_torch(decoded.float(), points).mean()
+
+
 def train_priors(shapes: str | Path, out: str | Path, *, epochs: int = 150, batch: int = 32,
                  lr: float = 1e-3, n_points: int = 1024, seed: int = 0,
-                 checkpoint: str | Path | None = None, log=None) -> PriorReport:
+                 checkpoint: str | Path | None = None, precision: str = "fp32",
+                 log=None) -> PriorReport:
     """Train the autoencoder on all categories and write the priors (6, n_points, 3) float32.
 
     Args:
         shapes: a ``spdpose synth shapes`` folder.
         out: the priors ``.npy`` to write; the report goes beside it as ``.json``.
         checkpoint: resume from / save to this file (every epoch).
+        precision: ``fp32`` or ``bf16`` training arithmetic, for this call (the priors and
+            the report are always decoded in float32).
         log: callable taking a line of progress text.
+
+    Raises:
+        ValueError: ``precision`` is unknown.
     """
+    check_precision(precision)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     data = load_collection(shapes)
@@ -130,8 +150,8 @@ def train_priors(shapes: str | Path, out: str | Path, *, epochs: int = 150, batc
         order = rng.permutation(len(all_pts))
         total = 0.0
         for k in range(0, len(order), batch):
-            x = torch.from_numpy(_subsample(all_pts[order[k:k + batch]], n_points, rng))
-            loss = chamfer_torch(model(x), x).mean()
+            x = torch.from_numpy(subsample_shapes(all_pts[order[k:k + batch]], n_points, rng))
+            loss = priors_loss(model, x, precision)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -158,7 +178,7 @@ def _priors_and_report(model: PointAutoencoder, data: dict[str, np.ndarray], n_p
     priors, c_prior, c_near, c_rec = [], {}, {}, {}
     with torch.no_grad():
         for cat in CATEGORIES:
-            pts = _subsample(data[cat], n_points, rng)
+            pts = subsample_shapes(data[cat], n_points, rng)
             x = torch.from_numpy(pts)
             codes = model.encode(x)
             mean = codes.mean(dim=0, keepdim=True)
