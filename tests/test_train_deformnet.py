@@ -231,9 +231,12 @@ def test_bf16_training_follows_the_float32_gradients(tiny_scenes, tmp_path):
                         settings=TrainSettings(steps=1, batch=2, train_points=64))
 
 
-def test_train_deformnet_refuses_an_unknown_precision(tiny_scenes, tmp_path):
-    res = run_cli("train", "deformnet", tiny_scenes, "--priors", "models/priors/priors_synth.npy",
-                  "-o", tmp_path / "x.onnx", "--precision", "fp16")
-    assert res.exit_code == 2
-    assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'fp16'"
-    assert not (tmp_path / "x.onnx").exists() and not (tmp_path / "x.pt").exists()
+def test_train_deformnet_refuses_an_unknown_precision_or_negative_threads(tiny_scenes, tmp_path):
+    for flag, value, message in (
+            ("--precision", "fp16", "must be one of fp32, bf16, got 'fp16'"),
+            ("--threads", "-2", "must be 0 (PyTorch's default) or more, got -2")):
+        res = run_cli("train", "deformnet", tiny_scenes, "--priors",
+                      "models/priors/priors_synth.npy", "-o", tmp_path / "x.onnx", flag, value)
+        assert res.exit_code == 2
+        assert res.stderr.strip() == f"error: {flag}: {message}"
+        assert not (tmp_path / "x.onnx").exists() and not (tmp_path / "x.pt").exists()

@@ -75,4 +75,8 @@ def test_bf16_priors_loss_follows_float32(tiny_collection, tmp_path):
                   "--precision", "fp16")
     assert res.exit_code == 2
     assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'fp16'"
+    res = run_cli("train", "priors", tiny_collection, "-o", tmp_path / "bad.npy",
+                  "--threads", "-1")
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --threads: must be 0 (PyTorch's default) or more, got -1"
     assert not (tmp_path / "bad.npy").exists()

@@ -44,13 +44,15 @@ _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
 
-def _check_precision(precision: str) -> None:
+def _check_precision_and_threads(precision: str, threads: int) -> None:
     from spdpose.errors import InputError
     from spdpose.train.precision import precision_problem
 
     problem = precision_problem(precision)
     if problem is not None:
         raise InputError("--precision", problem)
+    if threads < 0:
+        raise InputError("--threads", f"must be 0 (PyTorch's default) or more, got {threads}")
 
 
 def _stamped_log(console, log: Path | None):
@@ -93,6 +95,7 @@ def register(app: typer.Typer) -> None:
         seed: int = _SEED,
         checkpoint: Path | None = typer.Option(
             None, "--checkpoint", help="Resume from and save to this file every epoch."),
+        threads: int = _THREADS,
         precision: str = _PRECISION,
         log: Path | None = _LOG,
     ) -> None:
@@ -109,11 +112,12 @@ def register(app: typer.Typer) -> None:
 
             if epochs < 1 or batch < 1:
                 raise InputError("--epochs/--batch", "must be at least 1")
-            _check_precision(precision)
+            _check_precision_and_threads(precision, threads)
             say = _stamped_log(console, log)
 
             report = train_priors(shapes, output, epochs=epochs, batch=batch, lr=lr, seed=seed,
-                                  checkpoint=checkpoint, precision=precision, log=say)
+                                  checkpoint=checkpoint, precision=precision, threads=threads,
+                                  log=say)
             for cat, value in report.chamfer_prior.items():
                 say(f"{cat}: Chamfer prior {value:.5f}, nearest-to-mean instance "
                     f"{report.chamfer_nearest_to_mean[cat]:.5f}, reconstruction "
@@ -165,7 +169,7 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
                                  "(--train-points at least 32)")
-            _check_precision(precision)
+            _check_precision_and_threads(precision, threads)
             _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
@@ -238,7 +242,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--steps/--batch", "must be at least 1")
             if not 0.0 <= class_balance <= 1.0:
                 raise InputError("--class-balance", f"must be in [0, 1], not {class_balance}")
-            _check_precision(precision)
+            _check_precision_and_threads(precision, threads)
             _check_scene_folders(list(data))
             say = _stamped_log(console, log)
 
@@ -309,7 +313,7 @@ def register(app: typer.Typer) -> None:
 
             if steps < 1 or batch < 1:
                 raise InputError("--steps/--batch", "must be at least 1")
-            _check_precision(precision)
+            _check_precision_and_threads(precision, threads)
             _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
                 from spdpose.rgbd_segmenter import check_attachable

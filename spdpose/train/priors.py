@@ -117,7 +117,7 @@ def priors_loss(model: PointAutoencoder, points: torch.Tensor,
 def train_priors(shapes: str | Path, out: str | Path, *, epochs: int = 150, batch: int = 32,
                  lr: float = 1e-3, n_points: int = 1024, seed: int = 0,
                  checkpoint: str | Path | None = None, precision: str = "fp32",
-                 log=None) -> PriorReport:
+                 threads: int = 0, log=None) -> PriorReport:
     """Train the autoencoder on all categories and write the priors (6, n_points, 3) float32.
 
     Args:
@@ -126,12 +126,15 @@ def train_priors(shapes: str | Path, out: str | Path, *, epochs: int = 150, batc
         checkpoint: resume from / save to this file (every epoch).
         precision: ``fp32`` or ``bf16`` training arithmetic, for this call (the priors and
             the report are always decoded in float32).
+        threads: PyTorch threads (0: its default).
         log: callable taking a line of progress text.
 
     Raises:
         ValueError: ``precision`` is unknown.
     """
     check_precision(precision)
+    if threads:
+        torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     data = load_collection(shapes)
