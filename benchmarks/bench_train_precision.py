@@ -41,15 +41,16 @@ import heldout_checkpoint  # sibling module: run as python benchmarks/bench_trai
 import numpy as np
 
 
-def measure(network, batch, losses_of, nchw_loss, *, rounds: int, batches: int) -> dict:
+def measure(network, batch, losses_of, has_layout, *, rounds: int, batches: int) -> dict:
     """Speed and gradient figures of one network.
 
     Args:
         network: ``network(channels_last)`` -> a fresh copy at the checkpoint's weights.
         batch: ``batch(k)`` -> the k-th batch.
-        losses_of: ``losses_of(net, batch, precision)`` -> the scalar loss the trainer minimises.
-        nchw_loss: ``nchw_loss(net, batch)`` -> the same loss as the trainer before --precision,
-            or None where there is no image layout to compare.
+        losses_of: ``losses_of(net, batch, precision, channels_last=True)`` -> the scalar loss
+            the trainer minimises (``channels_last=False``: on the trainer's earlier layout).
+        has_layout: whether the network takes images (then the trainer before --precision,
+            float32 on ordinary NCHW tensors, is timed too).
     """
     import torch
 
@@ -57,8 +58,10 @@ def measure(network, batch, losses_of, nchw_loss, *, rounds: int, batches: int) 
         "fp32": (network(True), lambda net, b: losses_of(net, b, "fp32")),
         "bf16": (network(True), lambda net, b: losses_of(net, b, "bf16")),
     }
-    if nchw_loss is not None:
-        variants = {"fp32_nchw": (network(False), nchw_loss), **variants}
+    if has_layout:
+        variants = {"fp32_nchw": (network(False),
+                                  lambda net, b: losses_of(net, b, "fp32", channels_last=False)),
+                    **variants}
     opts = {k: torch.optim.Adam(v[0].parameters(), lr=1e-5) for k, v in variants.items()}
     times: dict[str, list[float]] = {k: [] for k in variants}
     for r in range(rounds):
@@ -127,10 +130,10 @@ def _from_checkpoint(make, weights: dict):
 
 
 def deformnet_problem(args):
-    """(network, batch, losses_of, nchw_loss, facts) of the DeformNet checkpoint."""
+    """(network, batch, losses_of, has_layout, facts) of the DeformNet checkpoint."""
     import torch
 
-    from spdpose.train.deformnet_train import TrainSettings, forward_losses, make_batch, spd_losses
+    from spdpose.train.deformnet_train import TrainSettings, forward_losses, make_batch
 
     saved, data, priors = heldout_checkpoint.load(args)
     settings = TrainSettings(**saved["settings"])
@@ -144,21 +147,17 @@ def deformnet_problem(args):
         idx = rng.choice(len(data), size=settings.batch, replace=len(data) < settings.batch)
         return make_batch(data, idx, priors, settings, rng)
 
-    def nchw_loss(net, b):
-        points, img, choose, cat, prior, nocs, model = b
-        assign, deltas = net(points, img, choose, cat, prior)
-        return spd_losses(assign, deltas, prior, nocs, model)["total"]
-
     facts = {"checkpoint": str(args.checkpoint), "step": saved["state"]["step"],
              "batch": settings.batch, "train_points": settings.train_points}
-    return (network, batch, lambda net, b, p: forward_losses(net, b, p)["total"], nchw_loss,
-            facts)
+    def losses_of(net, b, precision, channels_last=True):
+        return forward_losses(net, b, precision, channels_last=channels_last)["total"]
+
+    return network, batch, losses_of, True, facts
 
 
 def segmenter_problem(args):
-    """(network, batch, losses_of, nchw_loss, facts) of the segmenter checkpoint."""
+    """(network, batch, losses_of, has_layout, facts) of the segmenter checkpoint."""
     import torch
-    from torch.nn import functional as F  # noqa: N812 - the usual alias
 
     from spdpose.categories import CATEGORIES
     from spdpose.rgbd_segmenter import RgbdInputSpec
@@ -187,28 +186,19 @@ def segmenter_problem(args):
         idx = rng.choice(len(frames.rgb), size=settings.batch, replace=False)
         return make_seg_batch(frames, idx, spec, settings, rng)
 
-    def losses_of(net, b, precision):
-        cls, bnd = segmenter_losses(net, b, settings, weight, precision)
+    def losses_of(net, b, precision, channels_last=True):
+        cls, bnd = segmenter_losses(net, b, settings, weight, precision,
+                                    channels_last=channels_last)
         return cls + settings.boundary_weight * bnd
-
-    def nchw_loss(net, b):
-        x, cls_t, bnd_t, wt = b
-        cls_logits, bnd_logits = net(x)
-        per = F.binary_cross_entropy_with_logits(
-            bnd_logits[:, 0], bnd_t, reduction="none",
-            pos_weight=torch.tensor(settings.boundary_pos_weight))
-        return (F.cross_entropy(cls_logits, cls_t, weight=weight, ignore_index=-1)
-                + settings.boundary_weight * (per * wt).sum() / wt.sum())
 
     facts = {"checkpoint": str(args.segmenter), "step": saved["state"]["step"],
              "batch": settings.batch, "crop": list(settings.crop)}
-    return network, batch, losses_of, nchw_loss, facts
+    return network, batch, losses_of, True, facts
 
 
 def classifier_problem(args):
-    """(network, batch, losses_of, nchw_loss, facts) of the classifier checkpoint."""
+    """(network, batch, losses_of, has_layout, facts) of the classifier checkpoint."""
     import torch
-    from torch.nn import functional as F  # noqa: N812 - the usual alias
 
     from spdpose.categories import CATEGORIES
     from spdpose.instance_classifier import ClassifierSpec
@@ -234,18 +224,16 @@ def classifier_problem(args):
         idx = rng.integers(0, len(data), size=settings.batch)
         return make_classifier_batch(data, idx, spec, rng, colour_gain=settings.colour_gain)
 
-    def nchw_loss(net, b):
-        image, shape, truth = b
-        return F.cross_entropy(net(image, shape), truth, label_smoothing=settings.label_smoothing)
-
     facts = {"checkpoint": str(args.classifier), "step": saved["state"]["step"],
              "batch": settings.batch, "crop": spec.crop_size}
-    return (network, batch, lambda net, b, p: classifier_loss(net, b, settings, p), nchw_loss,
-            facts)
+    def losses_of(net, b, precision, channels_last=True):
+        return classifier_loss(net, b, settings, precision, channels_last=channels_last)
+
+    return network, batch, losses_of, True, facts
 
 
 def priors_problem(args):
-    """(network, batch, losses_of, None, facts) of the priors autoencoder."""
+    """(network, batch, losses_of, has_layout, facts) of the priors autoencoder."""
     import torch
 
     from spdpose.train.priors import PointAutoencoder, load_collection, priors_loss, subsample_shapes
@@ -265,7 +253,7 @@ def priors_problem(args):
 
     facts = {"shapes": str(args.shapes), "n_shapes": len(shapes), "batch": 32,
              "initialisation": "torch.manual_seed(0)"}
-    return network, batch, priors_loss, None, facts
+    return network, batch, priors_loss, False, facts
 
 
 def main() -> None:  # noqa: D103
@@ -290,8 +278,8 @@ def main() -> None:  # noqa: D103
         problems["priors"] = priors_problem
     report = {"threads": args.threads, "rounds": args.rounds}
     for name, make in problems.items():
-        network, batch, losses_of, nchw_loss, facts = make(args)
-        report[name] = facts | measure(network, batch, losses_of, nchw_loss,
+        network, batch, losses_of, has_layout, facts = make(args)
+        report[name] = facts | measure(network, batch, losses_of, has_layout,
                                        rounds=args.rounds, batches=args.batches)
     print(json.dumps(report, indent=1))
 

@@ -33,7 +33,7 @@ from spdpose.preprocess import normalise_crop, sample_choose
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.onnx_export import export_verified
-from spdpose.train.precision import autocast, channels_last, check_precision
+from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -117,15 +117,17 @@ def accuracy(net: InstanceClassifierNet, data: InstanceSet, spec: ClassifierSpec
 
 
 def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
-                    settings: ClassifierSettings, precision: str = "fp32") -> torch.Tensor:
+                    settings: ClassifierSettings, precision: str = "fp32", *,
+                    channels_last: bool = True) -> torch.Tensor:
     """The label-smoothed cross-entropy of one batch from :func:`make_classifier_batch`.
 
-    The network runs in ``precision`` (:mod:`spdpose.train.precision`); the loss is taken in
-    float32.
+    The network runs in ``precision`` (:mod:`spdpose.train.precision`) on images in the
+    layout ``channels_last`` says (:func:`~spdpose.train.precision.image_layout`); the loss is
+    taken in float32.
     """
     image, shape, truth = batch
     with autocast(precision):
-        logits = net(image.contiguous(memory_format=torch.channels_last), shape)
+        logits = net(image_layout(image, channels_last), shape)
     return F.cross_entropy(logits.float(), truth, label_smoothing=settings.label_smoothing)
 
 

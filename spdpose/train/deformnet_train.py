@@ -22,7 +22,7 @@ from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
-from spdpose.train.precision import autocast, channels_last, check_precision
+from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
 #: Loss weights of the paper.
 WEIGHT_CHAMFER = 5.0
@@ -165,15 +165,16 @@ def make_batch(data: InstanceSet, idx: np.ndarray, priors: np.ndarray, settings:
             torch.from_numpy(data.models[idx]))
 
 
-def forward_losses(net: DeformNet, batch: tuple[torch.Tensor, ...],
-                   precision: str = "fp32") -> dict[str, torch.Tensor]:
+def forward_losses(net: DeformNet, batch: tuple[torch.Tensor, ...], precision: str = "fp32", *,
+                   channels_last: bool = True) -> dict[str, torch.Tensor]:
     """The network's forward pass on a :func:`make_batch` batch and :func:`spd_losses`.
 
     With ``precision="bf16"`` the network runs under bfloat16 autocast; its outputs are taken
     back to float32 before the softmax and the losses, which stay in float32 throughout.
+    ``channels_last`` is the colour crops' layout (:func:`~spdpose.train.precision.image_layout`).
     """
     points, img, choose, cat, prior, nocs, model = batch
-    img = img.contiguous(memory_format=torch.channels_last)
+    img = image_layout(img, channels_last)
     with autocast(precision):
         assign, deltas = net(points, img, choose, cat, prior)
     return spd_losses(assign.float(), deltas.float(), prior, nocs, model)

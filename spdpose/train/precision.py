@@ -45,6 +45,13 @@ def autocast(precision: str) -> contextlib.AbstractContextManager:
     return contextlib.nullcontext()
 
 
+def image_layout(images: torch.Tensor, channels_last: bool = True) -> torch.Tensor:
+    """``images`` (B, C, H, W) as channels-last, the trainers' layout; ``channels_last=False``
+    leaves them as they come (the trainers before channels-last, which benchmarks compare).
+    """
+    return images.contiguous(memory_format=torch.channels_last) if channels_last else images
+
+
 @contextlib.contextmanager
 def channels_last(net: torch.nn.Module) -> Iterator[torch.nn.Module]:
     """Hold ``net``'s weights as channels-last (NHWC) tensors inside the block: oneDNN's

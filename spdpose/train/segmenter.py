@@ -36,7 +36,7 @@ from spdpose.rgbd_segmenter import (
 from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import map_frames, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
-from spdpose.train.precision import autocast, channels_last, check_precision
+from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
 CACHE_VERSION = 1
 
@@ -241,12 +241,13 @@ def make_seg_batch(frames: SegFrames, idx: np.ndarray, spec: RgbdInputSpec,
 
 
 def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings: SegSettings,
-                     weight: torch.Tensor | None, precision: str = "fp32"
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+                     weight: torch.Tensor | None, precision: str = "fp32", *,
+                     channels_last: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """The class and boundary losses of a :func:`make_seg_batch` batch.
 
-    The network runs in ``precision`` (:mod:`spdpose.train.precision`); the losses are taken
-    in float32.
+    The network runs in ``precision`` (:mod:`spdpose.train.precision`) on the input in the
+    layout ``channels_last`` says (:func:`~spdpose.train.precision.image_layout`); the losses
+    are taken in float32.
 
     Args:
         batch: input (B, 5, h, w), class targets (B, h, w) (-1: ignored), boundary targets
@@ -255,7 +256,7 @@ def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings:
     """
     x, cls_t, bnd_t, wt = batch
     with autocast(precision):
-        cls_logits, bnd_logits = net(x.contiguous(memory_format=torch.channels_last))
+        cls_logits, bnd_logits = net(image_layout(x, channels_last))
     loss_cls = F.cross_entropy(cls_logits.float(), cls_t, weight=weight, ignore_index=-1)
     per = F.binary_cross_entropy_with_logits(
         bnd_logits[:, 0].float(), bnd_t, reduction="none",
