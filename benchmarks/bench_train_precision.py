@@ -15,14 +15,17 @@ instances as the DeformNet's; with ``--shapes`` (a ``spdpose synth shapes`` fold
 priors autoencoder at a seeded initialisation (no checkpoint of it is kept) on batches of 32
 shapes, as ``spdpose train priors`` draws them.
 
-- **Speed.** One optimiser step (forward, losses, backward, Adam) at the checkpoint's weights,
-  timed for three variants interleaved in rounds so that all see the same load: the trainer
-  before ``--precision`` (float32 on ordinary NCHW tensors), float32 on channels-last tensors
-  and bfloat16 autocast on channels-last tensors (the two ``--precision`` choices of
-  ``spdpose train deformnet``, ``segmenter`` and ``classifier``). The autoencoder's tensors
-  have no image layout: its variants are float32 and bfloat16 only. Medians over the rounds
-  after the first two.
-- **Gradients.** At the checkpoint's weights (train mode, the same dropout draws), the
+- **Speed.** One optimiser step (forward, losses, backward, Adam) at the checkpoint's weights
+  (the autoencoder's: its seeded initialisation), timed for three variants interleaved in
+  rounds so that all see the same load: the trainer before ``--precision`` (float32 on
+  ordinary NCHW tensors), float32 on channels-last tensors and bfloat16 autocast on
+  channels-last tensors (the two ``--precision`` choices of ``spdpose train deformnet``,
+  ``segmenter`` and ``classifier``). The autoencoder's tensors have no image layout: its
+  variants are float32 and bfloat16 only. Medians over the rounds after the first two;
+  speed-ups over float32 (``speed_up_vs_fp32``) and over the NCHW trainer
+  (``speed_up_vs_fp32_nchw``, null for the autoencoder).
+- **Gradients.** At the same weights (train mode, the same dropout draws where there is
+  dropout), the
   gradient of the loss in bfloat16 against float32 on the same batch: cosine, and the norm of
   the difference over the float32 norm. For scale, the cosine between the float32 gradients of
   consecutive batches (what minibatch noise already changes from one step to the next).
@@ -47,8 +50,9 @@ def measure(network, batch, losses_of, has_layout, *, rounds: int, batches: int)
     Args:
         network: ``network(channels_last)`` -> a fresh copy at the checkpoint's weights.
         batch: ``batch(k)`` -> the k-th batch.
-        losses_of: ``losses_of(net, batch, precision, channels_last=True)`` -> the scalar loss
-            the trainer minimises (``channels_last=False``: on the trainer's earlier layout).
+        losses_of: ``losses_of(net, batch, precision[, nhwc=True])`` -> the scalar loss the
+            trainer minimises (``nhwc=False``, asked only when ``has_layout``: on the
+            trainer's earlier NCHW layout).
         has_layout: whether the network takes images (then the trainer before --precision,
             float32 on ordinary NCHW tensors, is timed too).
     """
@@ -60,7 +64,7 @@ def measure(network, batch, losses_of, has_layout, *, rounds: int, batches: int)
     }
     if has_layout:
         variants = {"fp32_nchw": (network(False),
-                                  lambda net, b: losses_of(net, b, "fp32", channels_last=False)),
+                                  lambda net, b: losses_of(net, b, "fp32", nhwc=False)),
                     **variants}
     opts = {k: torch.optim.Adam(v[0].parameters(), lr=1e-5) for k, v in variants.items()}
     times: dict[str, list[float]] = {k: [] for k in variants}
@@ -101,10 +105,11 @@ def measure(network, batch, losses_of, has_layout, *, rounds: int, batches: int)
     def med(key: str) -> float:
         return statistics.median(r[key] for r in rows if r[key] is not None)
 
-    base = "fp32_nchw" if "fp32_nchw" in speed else "fp32"
     return {
         "step_ms_median": speed,
-        f"speed_up_vs_{base}": {k: speed[base] / v for k, v in speed.items()},
+        "speed_up_vs_fp32": {k: speed["fp32"] / v for k, v in speed.items()},
+        "speed_up_vs_fp32_nchw": ({k: speed["fp32_nchw"] / v for k, v in speed.items()}
+                                  if has_layout else None),
         "gradients": {"cosine_median": med("cosine"),
                       "cosine_min": min(r["cosine"] for r in rows),
                       "relative_difference_median": med("relative_difference"),
@@ -149,8 +154,8 @@ def deformnet_problem(args):
 
     facts = {"checkpoint": str(args.checkpoint), "step": saved["state"]["step"],
              "batch": settings.batch, "train_points": settings.train_points}
-    def losses_of(net, b, precision, channels_last=True):
-        return forward_losses(net, b, precision, channels_last=channels_last)["total"]
+    def losses_of(net, b, precision, nhwc=True):
+        return forward_losses(net, b, precision, nhwc=nhwc)["total"]
 
     return network, batch, losses_of, True, facts
 
@@ -186,9 +191,9 @@ def segmenter_problem(args):
         idx = rng.choice(len(frames.rgb), size=settings.batch, replace=False)
         return make_seg_batch(frames, idx, spec, settings, rng)
 
-    def losses_of(net, b, precision, channels_last=True):
+    def losses_of(net, b, precision, nhwc=True):
         cls, bnd = segmenter_losses(net, b, settings, weight, precision,
-                                    channels_last=channels_last)
+                                    nhwc=nhwc)
         return cls + settings.boundary_weight * bnd
 
     facts = {"checkpoint": str(args.segmenter), "step": saved["state"]["step"],
@@ -226,8 +231,8 @@ def classifier_problem(args):
 
     facts = {"checkpoint": str(args.classifier), "step": saved["state"]["step"],
              "batch": settings.batch, "crop": spec.crop_size}
-    def losses_of(net, b, precision, channels_last=True):
-        return classifier_loss(net, b, settings, precision, channels_last=channels_last)
+    def losses_of(net, b, precision, nhwc=True):
+        return classifier_loss(net, b, settings, precision, nhwc=nhwc)
 
     return network, batch, losses_of, True, facts
 
@@ -249,7 +254,8 @@ def priors_problem(args):
 
     def batch(k: int) -> torch.Tensor:
         rng = np.random.default_rng([7, k])
-        return torch.from_numpy(subsample_shapes(shapes[rng.choice(len(shapes), 32)], 1024, rng))
+        picked = rng.choice(len(shapes), 32, replace=False)  # as in one epoch's permutation
+        return torch.from_numpy(subsample_shapes(shapes[picked], 1024, rng))
 
     facts = {"shapes": str(args.shapes), "n_shapes": len(shapes), "batch": 32,
              "initialisation": "torch.manual_seed(0)"}

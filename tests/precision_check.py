@@ -8,8 +8,9 @@ from collections.abc import Callable
 
 def assert_bf16_follows_fp32(net, losses_of: Callable) -> None:
     """``losses_of(precision)`` -> a tuple of scalar loss tensors of ``net``; their sum is what
-    the trainer minimises. ``net`` should be in eval mode (no dropout draws, fixed batch-norm
-    statistics), so that only the arithmetic differs between the two passes.
+    the trainer minimises. A ``net`` with dropout or batch normalisation should be in eval mode
+    (no dropout draws, fixed statistics), so that only the arithmetic differs between the two
+    passes.
     """
     import torch
 

@@ -163,11 +163,16 @@ def test_bf16_classifier_loss_follows_float32_and_a_bf16_run_exports(scenes, tra
                   "--cache", trained.parent / "cache", "--workers", "1", "--precision", "bf16")
     assert res.exit_code == 0, res.stderr
     assert load_classifier(out).spec == spec
-    res = run_cli("train", "classifier", scenes, "-o", tmp_path / "bad.onnx",
-                  "--cache", trained.parent / "cache", "--precision", "fp16")
-    assert res.exit_code == 2
-    assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'fp16'"
-    assert not (tmp_path / "bad.onnx").exists()
+    saved = torch.load(out.with_suffix(".pt"), weights_only=True)["model"]
+    assert all(v.dtype == torch.float32 for v in saved.values() if v.is_floating_point())
+    for flag, value, message in (
+            ("--precision", "fp16", "must be one of fp32, bf16, got 'fp16'"),
+            ("--threads", "-1", "must be 0 (PyTorch's default) or more, got -1")):
+        res = run_cli("train", "classifier", scenes, "-o", tmp_path / "bad.onnx",
+                      "--cache", trained.parent / "cache", flag, value)
+        assert res.exit_code == 2
+        assert res.stderr.strip() == f"error: {flag}: {message}"
+        assert not (tmp_path / "bad.onnx").exists() and not (tmp_path / "bad.pt").exists()
 
 
 def test_trained_file_matches_its_checkpoint_and_contract(scenes, trained):

@@ -170,6 +170,11 @@ def test_bf16_segmenter_losses_follow_float32_and_a_bf16_run_exports(two_scenes,
                   "--cache", tmp_path / "c", "--precision", "half")
     assert res.exit_code == 2
     assert res.stderr.strip() == "error: --precision: must be one of fp32, bf16, got 'half'"
+    res = run_cli("train", "segmenter", two_scenes, "-o", tmp_path / "bad.onnx",
+                  "--cache", tmp_path / "c", "--threads", "-3")
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --threads: must be 0 (PyTorch's default) or more, got -3"
+    assert not (tmp_path / "bad.onnx").exists() and not (tmp_path / "bad.pt").exists()
 
 
 def test_class_weights_against_hand_computed_frequencies():

@@ -39,7 +39,8 @@ _MAX_MINUTES = typer.Option(None, "--max-minutes", help="Stop (checkpoint and ex
 _THREADS = typer.Option(0, "--threads", help="PyTorch threads (0: its default).")
 _PRECISION = typer.Option(
     "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
-    "(autocast; 1.2-3.3x faster per step, by network, on CPUs with AMX or AVX-512 BF16).")
+    "(autocast; faster on CPUs with AMX or AVX-512 BF16, by how much depends on the network: "
+    "BENCHMARKS.md).")
 _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
@@ -114,7 +115,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--epochs/--batch", "must be at least 1")
             _check_precision_and_threads(precision, threads)
             say = _stamped_log(console, log)
-
+            say(f"training the priors autoencoder on {shapes}; precision {precision}")
             report = train_priors(shapes, output, epochs=epochs, batch=batch, lr=lr, seed=seed,
                                   checkpoint=checkpoint, precision=precision, threads=threads,
                                   log=say)

@@ -118,16 +118,16 @@ def accuracy(net: InstanceClassifierNet, data: InstanceSet, spec: ClassifierSpec
 
 def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
                     settings: ClassifierSettings, precision: str = "fp32", *,
-                    channels_last: bool = True) -> torch.Tensor:
+                    nhwc: bool = True) -> torch.Tensor:
     """The label-smoothed cross-entropy of one batch from :func:`make_classifier_batch`.
 
     The network runs in ``precision`` (:mod:`spdpose.train.precision`) on images in the
-    layout ``channels_last`` says (:func:`~spdpose.train.precision.image_layout`); the loss is
+    layout ``nhwc`` says (:func:`~spdpose.train.precision.image_layout`); the loss is
     taken in float32.
     """
     image, shape, truth = batch
     with autocast(precision):
-        logits = net(image_layout(image, channels_last), shape)
+        logits = net(image_layout(image, nhwc), shape)
     return F.cross_entropy(logits.float(), truth, label_smoothing=settings.label_smoothing)
 
 

@@ -166,15 +166,15 @@ def make_batch(data: InstanceSet, idx: np.ndarray, priors: np.ndarray, settings:
 
 
 def forward_losses(net: DeformNet, batch: tuple[torch.Tensor, ...], precision: str = "fp32", *,
-                   channels_last: bool = True) -> dict[str, torch.Tensor]:
+                   nhwc: bool = True) -> dict[str, torch.Tensor]:
     """The network's forward pass on a :func:`make_batch` batch and :func:`spd_losses`.
 
     With ``precision="bf16"`` the network runs under bfloat16 autocast; its outputs are taken
     back to float32 before the softmax and the losses, which stay in float32 throughout.
-    ``channels_last`` is the colour crops' layout (:func:`~spdpose.train.precision.image_layout`).
+    ``nhwc`` is the colour crops' layout (:func:`~spdpose.train.precision.image_layout`).
     """
     points, img, choose, cat, prior, nocs, model = batch
-    img = image_layout(img, channels_last)
+    img = image_layout(img, nhwc)
     with autocast(precision):
         assign, deltas = net(points, img, choose, cat, prior)
     return spd_losses(assign.float(), deltas.float(), prior, nocs, model)

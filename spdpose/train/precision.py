@@ -1,12 +1,13 @@
 """The arithmetic of a training step's forward pass (float32, or bfloat16 autocast) and the
-tensor layout the trainers use in both (channels-last).
+tensor layout the three image trainers (DeformNet, segmenter, classifier) use in both
+(channels-last).
 
 ``bf16`` runs convolutions and matrix products in bfloat16 while the weights, the losses and
 the optimiser stay in float32 (PyTorch's mixed precision; bfloat16 has float32's exponent range,
 so no loss scaling is needed). On CPUs with AMX or AVX-512 BF16 a step is 1.16x (priors
-autoencoder, whose float32 Chamfer distance dominates) to 3.3x (classifier) faster
-(BENCHMARKS.md, "Training in bfloat16"). It is a speed option of one call, not part of a run's
-saved settings: a run may switch between calls. Elsewhere oneDNN emulates bfloat16 and the
+autoencoder, whose float32 Chamfer distance dominates) to 2.7x (classifier) faster than in
+float32 (BENCHMARKS.md, "Training in bfloat16"). It is a speed option of one call, not part
+of a run's saved settings: a run may switch between calls. Elsewhere oneDNN emulates bfloat16 and the
 option is slower, not wrong.
 """
 
@@ -45,9 +46,9 @@ def autocast(precision: str) -> contextlib.AbstractContextManager:
     return contextlib.nullcontext()
 
 
-def image_layout(images: torch.Tensor, channels_last: bool = True) -> torch.Tensor:
-    """``images`` (B, C, H, W) as channels-last, the trainers' layout; ``channels_last=False``
-    leaves them as they come (the trainers before channels-last, which benchmarks compare).
+def image_layout(images: torch.Tensor, nhwc: bool = True) -> torch.Tensor:
+    """``images`` (B, C, H, W) as channels-last (NHWC), the image trainers' layout;
+    ``nhwc=False`` leaves them as they come (the trainers before channels-last, which benchmarks compare).
     """
     return images.contiguous(memory_format=torch.channels_last) if channels_last else images
 

@@ -242,11 +242,11 @@ def make_seg_batch(frames: SegFrames, idx: np.ndarray, spec: RgbdInputSpec,
 
 def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings: SegSettings,
                      weight: torch.Tensor | None, precision: str = "fp32", *,
-                     channels_last: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                     nhwc: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """The class and boundary losses of a :func:`make_seg_batch` batch.
 
     The network runs in ``precision`` (:mod:`spdpose.train.precision`) on the input in the
-    layout ``channels_last`` says (:func:`~spdpose.train.precision.image_layout`); the losses
+    layout ``nhwc`` says (:func:`~spdpose.train.precision.image_layout`); the losses
     are taken in float32.
 
     Args:
@@ -256,7 +256,7 @@ def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings:
     """
     x, cls_t, bnd_t, wt = batch
     with autocast(precision):
-        cls_logits, bnd_logits = net(image_layout(x, channels_last))
+        cls_logits, bnd_logits = net(image_layout(x, nhwc))
     loss_cls = F.cross_entropy(cls_logits.float(), cls_t, weight=weight, ignore_index=-1)
     per = F.binary_cross_entropy_with_logits(
         bnd_logits[:, 0].float(), bnd_t, reduction="none",
