@@ -154,6 +154,7 @@ def deformnet_problem(args):
 
     facts = {"checkpoint": str(args.checkpoint), "step": saved["state"]["step"],
              "batch": settings.batch, "train_points": settings.train_points}
+
     def losses_of(net, b, precision, nhwc=True):
         return forward_losses(net, b, precision, nhwc=nhwc)["total"]
 
@@ -192,8 +193,7 @@ def segmenter_problem(args):
         return make_seg_batch(frames, idx, spec, settings, rng)
 
     def losses_of(net, b, precision, nhwc=True):
-        cls, bnd = segmenter_losses(net, b, settings, weight, precision,
-                                    nhwc=nhwc)
+        cls, bnd = segmenter_losses(net, b, settings, weight, precision, nhwc=nhwc)
         return cls + settings.boundary_weight * bnd
 
     facts = {"checkpoint": str(args.segmenter), "step": saved["state"]["step"],
@@ -231,6 +231,7 @@ def classifier_problem(args):
 
     facts = {"checkpoint": str(args.classifier), "step": saved["state"]["step"],
              "batch": settings.batch, "crop": spec.crop_size}
+
     def losses_of(net, b, precision, nhwc=True):
         return classifier_loss(net, b, settings, precision, nhwc=nhwc)
 

@@ -231,6 +231,17 @@ def test_bf16_training_follows_the_float32_gradients(tiny_scenes, tmp_path):
                         settings=TrainSettings(steps=1, batch=2, train_points=64))
 
 
+def test_image_layout_converts_only_when_asked():
+    from spdpose.train.precision import image_layout
+
+    x = torch.arange(2 * 3 * 4 * 5, dtype=torch.float32).reshape(2, 3, 4, 5)
+    nhwc = image_layout(x)
+    assert nhwc.is_contiguous(memory_format=torch.channels_last) and not nhwc.is_contiguous()
+    assert torch.equal(nhwc, x)
+    # the earlier trainers' layout, which the speed benchmark times as its baseline
+    assert image_layout(x, nhwc=False) is x
+
+
 def test_train_deformnet_refuses_an_unknown_precision_or_negative_threads(tiny_scenes, tmp_path):
     for flag, value, message in (
             ("--precision", "fp16", "must be one of fp32, bf16, got 'fp16'"),

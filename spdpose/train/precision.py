@@ -7,8 +7,8 @@ the optimiser stay in float32 (PyTorch's mixed precision; bfloat16 has float32's
 so no loss scaling is needed). On CPUs with AMX or AVX-512 BF16 a step is 1.16x (priors
 autoencoder, whose float32 Chamfer distance dominates) to 2.7x (classifier) faster than in
 float32 (BENCHMARKS.md, "Training in bfloat16"). It is a speed option of one call, not part
-of a run's saved settings: a run may switch between calls. Elsewhere oneDNN emulates bfloat16 and the
-option is slower, not wrong.
+of a run's saved settings: a run may switch between calls. Elsewhere oneDNN emulates bfloat16
+and the option is slower, not wrong.
 """
 
 from __future__ import annotations
@@ -48,9 +48,10 @@ def autocast(precision: str) -> contextlib.AbstractContextManager:
 
 def image_layout(images: torch.Tensor, nhwc: bool = True) -> torch.Tensor:
     """``images`` (B, C, H, W) as channels-last (NHWC), the image trainers' layout;
-    ``nhwc=False`` leaves them as they come (the trainers before channels-last, which benchmarks compare).
+    ``nhwc=False`` leaves them as they come (the trainers before channels-last, which
+    benchmarks compare).
     """
-    return images.contiguous(memory_format=torch.channels_last) if channels_last else images
+    return images.contiguous(memory_format=torch.channels_last) if nhwc else images
 
 
 @contextlib.contextmanager
