@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 
 from spdpose.deformnet import DeformNetSession  # noqa: E402
 from spdpose.train.chamfer import chamfer_torch  # noqa: E402
-from spdpose.train.deformnet_data import build_instances, symmetry_map  # noqa: E402
+from spdpose.train.deformnet_data import build_instances, describe_key_change, symmetry_map  # noqa: E402
 from spdpose.train.deformnet_train import (  # noqa: E402
     TrainSettings,
     chamfer_fast,
@@ -114,6 +114,23 @@ def test_cached_instances_match_the_labels(tiny_scenes, tmp_path):
     # Loading again hits the cache.
     again = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96, max_points=512)
     assert np.array_equal(again.points, data.points)
+    # Other settings cut the cache again, and say why.
+    lines: list[str] = []
+    fewer = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96, max_points=256,
+                            log=lines.append)
+    assert fewer.points.shape[1:] == (256, 3)
+    assert any("with max_points 512 (now 256)" in line and "cutting it again" in line
+               for line in lines), lines
+
+
+def test_describe_key_change_names_the_frames_and_settings_that_differ():
+    old = {"version": 3, "crop_size": 96, "frames": ["/a/0000", "/a/0001", "/b/0000"]}
+    new = {"version": 3, "crop_size": 64, "frames": ["/a/0000", "/c/0000"]}
+    assert describe_key_change(old, new) == (
+        "with crop_size 96 (now 64), from other frames (3 frames, 1 of them among the 2 asked "
+        "for now)")
+    assert describe_key_change(None, new) == "by an unknown version"
+    assert describe_key_change(dict(new, extra=1), new) == "with other settings"
 
 
 def test_train_deformnet_command_runs_resumes_and_exports(tiny_scenes, tmp_path):

@@ -188,6 +188,42 @@ def save_cache(cache: Path, arrays: dict[str, np.ndarray], index: dict) -> None:
     (cache / "cache.json").write_text(json.dumps(index) + "\n", encoding="utf-8")
 
 
+def open_cache(cache: Path, key: dict, names: tuple[str, ...], log=None) -> dict | None:
+    """The arrays of a training cache made with ``key``, or None when it must be cut (again).
+
+    A cache made for other frames or settings is cut again in place; ``log`` is told why, with
+    the key fields that differ, since a wrong folder list replaces a cache that took minutes.
+    """
+    index = cache / "cache.json"
+    if not index.is_file():
+        return None
+    old = json.loads(index.read_text(encoding="utf-8")).get("key")
+    if old == key:
+        return {n: np.load(cache / f"{n}.npy", allow_pickle=False) for n in names}
+    if log is not None:
+        log(f"{cache}: the cache there was cut {describe_key_change(old, key)}; "
+            "cutting it again, which replaces it")
+    return None
+
+
+def describe_key_change(old: object, new: dict) -> str:
+    """How an old cache key differs from ``new``, in words (``frames`` summarised by counts)."""
+    if not isinstance(old, dict):
+        return "by an unknown version"
+    parts = []
+    for name, value in new.items():
+        before = old.get(name)
+        if before == value:
+            continue
+        if name == "frames" and isinstance(before, list):
+            kept = len(set(before) & set(value))
+            parts.append(f"from other frames ({len(before)} frames, {kept} of them among the "
+                         f"{len(value)} asked for now)")
+        else:
+            parts.append(f"with {name} {before!r} (now {value!r})")
+    return ", ".join(parts) or "with other settings"
+
+
 def scene_stems(folder: Path) -> list[str]:
     """Frame prefixes (``0000``, ...) of a scene folder that have a label."""
     return sorted(p.name[: -len("_label.json")] for p in folder.glob("*_label.json"))
@@ -208,10 +244,9 @@ def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_poi
         raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
     key = {"version": CACHE_VERSION, "crop_size": crop_size, "max_points": max_points,
            "seed": seed, "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
-    index = cache / "cache.json"
-    if index.is_file() and json.loads(index.read_text(encoding="utf-8")).get("key") == key:
-        return InstanceSet(**{k: np.load(cache / f"{k}.npy", allow_pickle=False, mmap_mode=None)
-                              for k in FIELDS})
+    cached = open_cache(cache, key, FIELDS, log)
+    if cached is not None:
+        return InstanceSet(**cached)
     jobs = [(str(f), s, crop_size, max_points, seed) for f, s in stems]
     per_frame, skipped = map_frames(
         _frame_instances, jobs, workers=workers, log=log,

@@ -34,7 +34,7 @@ from spdpose.rgbd_segmenter import (
     resize_frame,
 )
 from spdpose.train.checkpoint import Checkpoint, run_steps
-from spdpose.train.deformnet_data import map_frames, save_cache, scene_stems
+from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
@@ -135,10 +135,10 @@ def build_frames(folders: list[Path], cache: Path, spec: RgbdInputSpec, *, worke
         raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
     key = {"version": CACHE_VERSION, "spec": asdict(spec),
            "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
-    index = cache / "cache.json"
     names = ("rgb", "depth", "classes", "boundary")
-    if index.is_file() and json.loads(index.read_text(encoding="utf-8")).get("key") == key:
-        return SegFrames(*(np.load(cache / f"{n}.npy", allow_pickle=False) for n in names))
+    cached = open_cache(cache, key, names, log)
+    if cached is not None:
+        return SegFrames(*(cached[n] for n in names))
     parts, skipped = map_frames(_frame_targets, [(str(f), s, spec) for f, s in stems],
                                 workers=workers, log=log,
                                 progress=lambda n, _: f"resized {n}/{len(stems)} frames")
