@@ -6,10 +6,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from spdpose.train.checkpoint import Checkpoint, run_steps  # noqa: E402
+from spdpose.train.checkpoint import Checkpoint, precision_split, run_steps  # noqa: E402
 
 
-def _run(path, steps, *, fail_at=None, max_seconds=None):
+def _run(path, steps, *, fail_at=None, max_seconds=None, precision="fp32"):
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Dropout(0.5), torch.nn.Linear(8, 1))
     opt = torch.optim.SGD(net.parameters(), lr=0.1)
@@ -24,8 +24,7 @@ def _run(path, steps, *, fail_at=None, max_seconds=None):
         loss.backward()
         opt.step()
         seen.append(ckpt.state["step"])
-        ckpt.state["step"] += 1
-        ckpt.state["samples"] += 4
+        ckpt.advance(4, precision)
 
     run_steps(ckpt, steps, step, max_seconds=max_seconds)
     return net, ckpt, seen
@@ -70,3 +69,25 @@ def test_the_check_refuses_a_file_before_anything_is_restored(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
     resumed = Checkpoint(path, net, opt, {})
     assert resumed.saved == {"settings": {"steps": 2}} and resumed.state["step"] == 2
+
+
+def test_steps_are_counted_by_precision_across_resumes(tmp_path):
+    path = tmp_path / "run.pt"
+    _run(path, 3)
+    _, ckpt, _ = _run(path, 5, precision="bf16")
+    assert ckpt.state["step"] == 5 and ckpt.state["precision_steps"] == {"fp32": 3, "bf16": 2}
+    assert torch.load(path, weights_only=True)["state"]["precision_steps"] == {"fp32": 3,
+                                                                              "bf16": 2}
+    assert precision_split(5, ckpt.state["precision_steps"]) == "bf16 2, fp32 3"
+
+
+def test_a_file_from_before_the_precision_count_resumes_with_its_steps_unrecorded(tmp_path):
+    path = tmp_path / "run.pt"
+    _run(path, 3)
+    saved = torch.load(path, weights_only=True)
+    del saved["state"]["precision_steps"]
+    torch.save(saved, path)
+    _, ckpt, seen = _run(path, 4, precision="bf16")
+    assert seen == [3] and ckpt.state["precision_steps"] == {"bf16": 1}
+    assert precision_split(4, ckpt.state["precision_steps"]) == "bf16 1, 3 unrecorded"
+    assert precision_split(0, {}) == "no steps"

@@ -141,14 +141,16 @@ def test_train_deformnet_command_runs_resumes_and_exports(tiny_scenes, tmp_path)
     assert res.exit_code == 0, res.stderr
     ckpt = torch.load(tmp_path / "lite.pt", weights_only=True)
     assert ckpt["state"]["step"] == 1 and ckpt["state"]["samples"] == 2
-    res = run_cli(*args, "--steps", "2")  # resumes: one more step
+    res = run_cli(*args, "--steps", "2", "--precision", "bf16")  # resumes: one more step
     assert res.exit_code == 0, res.stderr
+    assert "stopped at step 2 (bf16 1, fp32 1)" in res.stderr
     assert torch.load(tmp_path / "lite.pt", weights_only=True)["state"]["step"] == 2
     session = DeformNetSession(out)
     assert session.crop_size == 96 and session.n_pts == 1024
     assert np.allclose(session.priors, np.load("models/priors/priors_synth.npy"))
     training = json.loads(session._session.get_modelmeta().custom_metadata_map["spdpose.training"])
     assert training["steps"] == 2 and training["samples_seen"] == 4
+    assert training["precision_steps"] == {"fp32": 1, "bf16": 1}
 
 
 def test_train_settings_defaults_are_the_papers_sampling():

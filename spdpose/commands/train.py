@@ -157,6 +157,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.categories import CATEGORIES
+            from spdpose.train.checkpoint import precision_split
             from spdpose.train.deformnet_data import build_instances
             from spdpose.train.deformnet_train import (
                 LITE_CONFIG,
@@ -187,7 +188,8 @@ def register(app: typer.Typer) -> None:
                     instances, prior_arr, ckpt, settings=settings, threads=threads,
                     precision=precision,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say)
-            say(f"stopped at step {state.step}: {state.samples} samples, "
+            say(f"stopped at step {state.step} ({precision_split(state.step, state.precision_steps)}): "
+                f"{state.samples} samples, "
                 f"{state.seconds:.0f} s of training in all; checkpoint {ckpt}")
             net.eval()
             report = export_network(
@@ -232,6 +234,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.rgbd_segmenter import RgbdInputSpec
+            from spdpose.train.checkpoint import precision_split
             from spdpose.train.segmenter import (
                 SegSettings,
                 build_frames,
@@ -260,7 +263,9 @@ def register(app: typer.Typer) -> None:
                 net, state = train_segmenter(
                     frames, ckpt, spec, settings=settings, threads=threads, precision=precision,
                     log=say, max_seconds=None if max_minutes is None else max_minutes * 60.0)
-            say(f"stopped at step {state['step']}: {state['samples']} frames seen, "
+            say(f"stopped at step {state['step']} "
+                f"({precision_split(state['step'], state['precision_steps'])}): "
+                f"{state['samples']} frames seen, "
                 f"{state['seconds']:.0f} s of training in all")
             diff = export_segmenter(net, output, spec, name=output.stem,
                                     training={**state, "frames": len(frames.rgb),
@@ -304,6 +309,7 @@ def register(app: typer.Typer) -> None:
             require_torch()
             from spdpose.categories import CATEGORIES
             from spdpose.instance_classifier import ClassifierSpec
+            from spdpose.train.checkpoint import precision_split
             from spdpose.train.classifier import (
                 ClassifierSettings,
                 accuracy,
@@ -334,7 +340,9 @@ def register(app: typer.Typer) -> None:
                     instances, ckpt, spec, settings=settings, threads=threads,
                     precision=precision, log=say,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0)
-            say(f"stopped at step {state['step']}: {state['samples']} instances seen, "
+            say(f"stopped at step {state['step']} "
+                f"({precision_split(state['step'], state['precision_steps'])}): "
+                f"{state['samples']} instances seen, "
                 f"{state['seconds']:.0f} s of training in all")
             training = {**state, "instances": len(instances)}
             if valid is not None:

@@ -15,7 +15,12 @@ import torch
 
 
 class Checkpoint:
-    """Model, optimiser and ``state`` (``step``, ``samples``, ``seconds``) of one run.
+    """Model, optimiser and ``state`` (``step``, ``samples``, ``seconds``, ``precision_steps``)
+    of one run.
+
+    ``precision_steps`` counts the steps by their arithmetic (``{"fp32": n, "bf16": m}``); a
+    file written before it was kept starts it empty on resume, so its sum can be less than
+    ``step`` (the steps before are unrecorded).
 
     Args:
         path: resumed from when it exists; written as ``<path>.part``, then renamed.
@@ -29,7 +34,7 @@ class Checkpoint:
     def __init__(self, path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer,
                  extra: dict, *, check: Callable[[dict], None] | None = None):
         self.path, self.net, self.opt, self.extra = path, net, opt, extra
-        self.state: dict = {"step": 0, "samples": 0, "seconds": 0.0}
+        self.state: dict = {"step": 0, "samples": 0, "seconds": 0.0, "precision_steps": {}}
         #: The resumed file's entries other than model, optimiser and state ({} for a new run).
         self.saved: dict = {}
         if path.is_file():
@@ -38,12 +43,20 @@ class Checkpoint:
                 check(saved)
             net.load_state_dict(saved["model"])
             opt.load_state_dict(saved["optimizer"])
-            self.state = dict(saved["state"])
+            self.state = {"precision_steps": {}, **saved["state"]}
+            self.state["precision_steps"] = dict(self.state["precision_steps"])
             if "torch_rng" in saved:  # files written before it was kept resume without it
                 torch.set_rng_state(saved["torch_rng"])
             self.saved = {k: v for k, v in saved.items()
                           if k not in ("model", "optimizer", "state", "torch_rng")}
         self._mark = time.perf_counter()
+
+    def advance(self, samples: int, precision: str) -> None:
+        """Count one step of ``samples`` samples, trained in ``precision`` (``fp32``/``bf16``)."""
+        self.state["step"] += 1
+        self.state["samples"] += samples
+        counts = self.state["precision_steps"]
+        counts[precision] = counts.get(precision, 0) + 1
 
     def save(self) -> None:
         """Write the checkpoint, adding the seconds since the last save to the state."""
@@ -54,6 +67,15 @@ class Checkpoint:
         torch.save({"model": self.net.state_dict(), "optimizer": self.opt.state_dict(),
                     "state": self.state, "torch_rng": torch.get_rng_state(), **self.extra}, tmp)
         tmp.replace(self.path)
+
+
+def precision_split(step: int, counts: dict[str, int]) -> str:
+    """``"bf16 300, fp32 100, 50 unrecorded"``: a run's steps by arithmetic, in words."""
+    parts = [f"{name} {n}" for name, n in sorted(counts.items())]
+    unrecorded = step - sum(counts.values())
+    if unrecorded > 0:
+        parts.append(f"{unrecorded} unrecorded")
+    return ", ".join(parts) or "no steps"
 
 
 def run_steps(ckpt: Checkpoint, steps: int, step: Callable[[], None], *,

@@ -161,8 +161,7 @@ def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, 
         opt.zero_grad()
         loss.backward()
         opt.step()
-        state["step"] += 1
-        state["samples"] += len(idx)
+        ckpt.advance(len(idx), precision)
         running[0] += loss.item()
         if log is not None and state["step"] % 25 == 0:
             log(f"step {state['step']}/{settings.steps} loss "

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -194,6 +194,8 @@ class TrainState:
     step: int = 0
     samples: int = 0
     seconds: float = 0.0
+    #: Steps by arithmetic (``fp32``, ``bf16``), as far as the checkpoint recorded them.
+    precision_steps: dict[str, int] = field(default_factory=dict)
 
 
 def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
@@ -252,8 +254,7 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         opt.zero_grad()
         losses["total"].backward()
         opt.step()
-        state["step"] += 1
-        state["samples"] += len(idx)
+        ckpt.advance(len(idx), precision)
         for k, v in losses.items():
             running[k] = running.get(k, 0.0) + float(v.detach())
         if log is not None and state["step"] % 25 == 0:
@@ -275,4 +276,4 @@ def training_facts(state: TrainState, settings: TrainSettings, n_instances: int)
     """JSON for the exported model's metadata: how long and on how much it was trained."""
     return json.dumps({"steps": state.step, "samples_seen": state.samples,
                        "train_seconds": round(state.seconds, 1), "instances": n_instances,
-                       "settings": asdict(settings)})
+                       "precision_steps": state.precision_steps, "settings": asdict(settings)})

@@ -302,8 +302,7 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
         opt.zero_grad()
         loss.backward()
         opt.step()
-        state["step"] += 1
-        state["samples"] += len(idx)
+        ckpt.advance(len(idx), precision)
         running[0] += loss_cls.item()
         running[1] += loss_bnd.item()
         if log is not None and state["step"] % 25 == 0:
