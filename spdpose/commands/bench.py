@@ -77,9 +77,7 @@ def register(app: typer.Typer) -> None:
             None, "--json", help="Write the figures to this JSON file."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No table on stderr."),
     ) -> None:
-        """Time every stage of predict (decode, detect, pre-process, network, RANSAC, write)
-        per frame and per instance, against the network's compute bound on this machine.
-        """
+        """Time every stage of predict per frame and per instance, against the compute bound."""
         from spdpose.bench import BenchOptions, default_model_paths, run_bench, write_json
 
         console = stderr_console(quiet)
