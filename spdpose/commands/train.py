@@ -7,6 +7,7 @@ import json
 import signal
 import time
 from collections.abc import Iterator
+from dataclasses import asdict
 from pathlib import Path
 
 import typer
@@ -157,7 +158,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.categories import CATEGORIES
-            from spdpose.train.checkpoint import precision_split
+            from spdpose.train.checkpoint import stop_summary
             from spdpose.train.deformnet_data import build_instances
             from spdpose.train.deformnet_train import (
                 LITE_CONFIG,
@@ -188,9 +189,7 @@ def register(app: typer.Typer) -> None:
                     instances, prior_arr, ckpt, settings=settings, threads=threads,
                     precision=precision,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say)
-            say(f"stopped at step {state.step} ({precision_split(state.step, state.precision_steps)}): "
-                f"{state.samples} samples, "
-                f"{state.seconds:.0f} s of training in all; checkpoint {ckpt}")
+            say(f"{stop_summary(asdict(state), 'samples')}; checkpoint {ckpt}")
             net.eval()
             report = export_network(
                 net, prior_arr, output, categories=list(CATEGORIES), crop_size=LITE_CROP,
@@ -234,7 +233,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.rgbd_segmenter import RgbdInputSpec
-            from spdpose.train.checkpoint import precision_split
+            from spdpose.train.checkpoint import stop_summary
             from spdpose.train.segmenter import (
                 SegSettings,
                 build_frames,
@@ -263,10 +262,7 @@ def register(app: typer.Typer) -> None:
                 net, state = train_segmenter(
                     frames, ckpt, spec, settings=settings, threads=threads, precision=precision,
                     log=say, max_seconds=None if max_minutes is None else max_minutes * 60.0)
-            say(f"stopped at step {state['step']} "
-                f"({precision_split(state['step'], state['precision_steps'])}): "
-                f"{state['samples']} frames seen, "
-                f"{state['seconds']:.0f} s of training in all")
+            say(stop_summary(state, "frames seen"))
             diff = export_segmenter(net, output, spec, name=output.stem,
                                     training={**state, "frames": len(frames.rgb),
                                               "class_balance": class_balance})
@@ -309,7 +305,7 @@ def register(app: typer.Typer) -> None:
             require_torch()
             from spdpose.categories import CATEGORIES
             from spdpose.instance_classifier import ClassifierSpec
-            from spdpose.train.checkpoint import precision_split
+            from spdpose.train.checkpoint import stop_summary
             from spdpose.train.classifier import (
                 ClassifierSettings,
                 accuracy,
@@ -340,10 +336,7 @@ def register(app: typer.Typer) -> None:
                     instances, ckpt, spec, settings=settings, threads=threads,
                     precision=precision, log=say,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0)
-            say(f"stopped at step {state['step']} "
-                f"({precision_split(state['step'], state['precision_steps'])}): "
-                f"{state['samples']} instances seen, "
-                f"{state['seconds']:.0f} s of training in all")
+            say(stop_summary(state, "instances seen"))
             training = {**state, "instances": len(instances)}
             if valid is not None:
                 held = build_instances([valid], valid / ".deformnet-cache",

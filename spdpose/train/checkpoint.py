@@ -78,6 +78,15 @@ def precision_split(step: int, counts: dict[str, int]) -> str:
     return ", ".join(parts) or "no steps"
 
 
+def stop_summary(state: dict, seen: str) -> str:
+    """``"stopped at step N (bf16 a, fp32 b): S <seen>, T s of training in all"``, the line a
+    train command ends with (``state``: a :class:`Checkpoint`'s state).
+    """
+    return (f"stopped at step {state['step']} "
+            f"({precision_split(state['step'], state['precision_steps'])}): "
+            f"{state['samples']} {seen}, {state['seconds']:.0f} s of training in all")
+
+
 def run_steps(ckpt: Checkpoint, steps: int, step: Callable[[], None], *,
               max_seconds: float | None = None, save_every_s: float = 300.0) -> None:
     """Call ``step()`` (which advances ``ckpt.state["step"]``) until ``steps`` or
