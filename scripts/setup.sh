@@ -17,6 +17,20 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
     fi
 fi
 
+# A full disk otherwise shows up as an OSError deep in pip's output. The figures are what
+# .venv took here (base about 0.7 GB, with torch about 2.9 GB) plus room for pip's unpacking.
+case ",$extras," in
+    *,dev,*|*,train,*|*,maskrcnn,*) need_mb=3500 ;;
+    *) need_mb=1200 ;;
+esac
+for dir in . "${TMPDIR:-/tmp}"; do
+    free_mb=$(df -Pm "$dir" | awk 'NR == 2 {print $4}')
+    if [ -n "$free_mb" ] && [ "$free_mb" -lt "$need_mb" ]; then
+        echo "setup: only ${free_mb} MB free on $(cd "$dir" && pwd) (the filesystem of $(df -P "$dir" | awk 'NR == 2 {print $6}')); installing${extras:+ [$extras]} needs about ${need_mb} MB" >&2
+        exit 1
+    fi
+done
+
 python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 if [ -n "$extras" ]; then
