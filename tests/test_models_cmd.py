@@ -30,6 +30,23 @@ def test_models_command(tiny_model):
     assert res.exit_code == 0
 
 
+def test_bundled_list_fits_80_columns():
+    # CliRunner's output is not a terminal, so Rich lays the table out in 80 columns: every
+    # bundled file's name, kind and cost must be whole there, not cut to "deformnet_lite.o…".
+    from spdpose.models import bundled_models
+
+    res = run_cli("models")
+    assert res.exit_code == 0
+    lines = res.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    for path in bundled_models():
+        info = inspect_model(path)
+        row = next(line for line in lines if f" {path.name} " in line)
+        assert f" {info.kind} " in row and f"{info.n_params / 1e6:.2f} M" in row
+        unit = "frame" if info.kind == "segmenter-rgbd" else "instance"
+        assert f"{info.gflop:.2f} per {unit}" in row
+
+
 def test_not_a_model(tmp_path):
     p = tmp_path / "x.onnx"
     p.write_bytes(b"\x00garbage")

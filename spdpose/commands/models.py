@@ -13,6 +13,36 @@ from rich.table import Table
 from spdpose.commands.common import stderr_console, user_errors
 
 
+def _list_table(infos: list) -> Table:
+    """One row per model, in 80 columns: what tells the files apart (kind, size, cost). The
+    categories go into the title where all share them, the file's own name shows only where it
+    differs from the file name, and the input sizes and opset are left to ``models FILE``.
+    """
+    categories = {tuple(i.categories) for i in infos}
+    title = "bundled models"
+    if len(categories) == 1:
+        title += f" ({', '.join(infos[0].categories)})"
+    table = Table(title=title, caption="spdpose models FILE: one file's input sizes and opset; "
+                  "--json: all metadata")
+    table.add_column("file", no_wrap=True)
+    table.add_column("kind", no_wrap=True)
+    names = any(i.name != i.path.stem for i in infos)
+    if names:
+        table.add_column("name")
+    if len(categories) > 1:
+        table.add_column("categories")
+    table.add_column("params", justify="right", no_wrap=True)
+    table.add_column("GFLOP", no_wrap=True)
+    for i in infos:
+        gflop = "-" if i.gflop is None else f"{i.gflop:.2f}"
+        gflop += " per frame" if i.kind == "segmenter-rgbd" else " per instance"
+        row = [i.path.name, i.kind]
+        row += [i.name] if names else []
+        row += [", ".join(i.categories)] if len(categories) > 1 else []
+        table.add_row(*row, f"{i.n_params / 1e6:.2f} M", gflop)
+    return table
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``models`` command to the application."""
 
@@ -51,13 +81,4 @@ def register(app: typer.Typer) -> None:
                     table.add_row(key, value)
                 Console().print(table)  # the answer itself: stdout
                 return
-            table = Table(title="bundled models")
-            for col in ("file", "kind", "name", "categories", "sizes", "opset", "params (M)",
-                        "GFLOP (instance / frame)"):
-                table.add_column(col)
-            for i in infos:
-                sizes = ", ".join(f"{k}={v}" for k, v in i.sizes.items())
-                gflop = "-" if i.gflop is None else f"{i.gflop:.2f}"
-                table.add_row(i.path.name, i.kind, i.name, ", ".join(i.categories), sizes,
-                              str(i.opset), f"{i.n_params / 1e6:.2f}", gflop)
-            Console().print(table)
+            Console().print(_list_table(infos))

@@ -23,10 +23,15 @@ from spdpose.errors import InputError
 
 def _print_table(console, result) -> None:
     table = Table(title=f"{result.stem}: {len(result.objects)} object(s)", show_lines=False)
-    for col in ("id", "category", "status", "t (m)", "size (cm)", "inliers"):
+    for col in ("id", "category", "status"):
         table.add_column(col)
+    # Numbers split over lines are hard to read: these two never wrap, and the table fits 80
+    # columns with four-digit translations (hence spaces, not ", ", between them).
+    table.add_column("t (m)", no_wrap=True)
+    table.add_column("size (cm)", no_wrap=True)
+    table.add_column("inliers")
     for o in result.objects:
-        t = ", ".join(f"{v:.3f}" for v in o.translation)
+        t = " ".join(f"{v:.3f}" for v in o.translation)
         s = " x ".join(f"{100 * v:.1f}" for v in o.size)
         ratio = "-" if o.inlier_ratio is None else f"{o.inlier_ratio:.2f}"
         table.add_row(str(o.instance_id), o.category, o.status, t, s, ratio)
