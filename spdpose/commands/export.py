@@ -55,8 +55,9 @@ def register(app: typer.Typer) -> None:
             16, "--calibration-frames", help="Synthetic frames that calibrate --quantize."),
         int8_scope: str = typer.Option("backbone", "--int8-scope", help=_SCOPE_HELP),
     ) -> None:
-        """Export a DeformNet checkpoint (official or spdpose's) with its priors, then verify
-        that onnxruntime matches PyTorch within 1e-4.
+        """Export a DeformNet checkpoint (official or spdpose's) with its priors.
+
+        The file is then verified: onnxruntime must match PyTorch within 1e-4.
         """
         console = stderr_console()
         with user_errors(console):
@@ -90,8 +91,9 @@ def register(app: typer.Typer) -> None:
             "minmax", "--calibration", help="Range calibration: minmax, percentile, entropy."),
         int8_scope: str = typer.Option("backbone", "--int8-scope", help=_SCOPE_HELP),
     ) -> None:
-        """Quantise a DeformNet file to int8 (onnxruntime static quantisation, QDQ) calibrated
-        on synthetic frames; no PyTorch needed. Not a default: check its answers with bench.
+        """Quantise a DeformNet file to int8, calibrated on synthetic frames (no PyTorch).
+
+        onnxruntime static quantisation (QDQ). Not a default: check its answers with bench.
         """
         console = stderr_console()
         with user_errors(console):

@@ -203,7 +203,7 @@ def register(app: typer.Typer) -> None:
     """Add the ``synth`` command group to the application."""
     group = typer.Typer(
         cls=_ScenesByDefault,
-        help="Synthetic NOCS-style RGB-D scenes and shapes (``synth OUT`` = ``synth scenes OUT``).",
+        help="Synthetic NOCS-style RGB-D scenes and shapes ('synth OUT' = 'synth scenes OUT').",
         no_args_is_help=True,
     )
     group.command("scenes")(scenes)

@@ -101,8 +101,9 @@ def register(app: typer.Typer) -> None:
         precision: str = _PRECISION,
         log: Path | None = _LOG,
     ) -> None:
-        """Shape priors as in the paper: an autoencoder over the collection; each category's
-        prior is the decoded mean latent code of its instances (1024 points).
+        """Shape priors as in the paper, from an autoencoder over the shape collection.
+
+        Each category's prior is the decoded mean latent code of its instances (1024 points).
         """
         console = stderr_console()
         with user_errors(console):
@@ -148,8 +149,9 @@ def register(app: typer.Typer) -> None:
         seed: int = _SEED,
         log: Path | None = _LOG,
     ) -> None:
-        """The light DeformNet (about 1.5 GFLOP per instance), trained with the paper's four
-        losses on synthetic scenes; resumable; exported to ONNX with the priors inside.
+        """The light DeformNet, trained with the paper's four losses on synthetic scenes.
+
+        About 1 GFLOP per instance as exported; resumable; the ONNX file holds the priors.
         """
         console = stderr_console()
         with user_errors(console):
@@ -223,8 +225,9 @@ def register(app: typer.Typer) -> None:
             "frequency to this negative power (0: unweighted; 0.5: inverse square root)."),
         log: Path | None = _LOG,
     ) -> None:
-        """The light RGB-D segmenter (categories + instance boundaries per pixel at half
-        resolution), trained on synthetic scenes and exported to ONNX.
+        """The light RGB-D segmenter, trained on synthetic scenes and exported to ONNX.
+
+        It predicts categories and instance boundaries per pixel at half resolution.
         """
         console = stderr_console()
         with user_errors(console):
@@ -293,9 +296,10 @@ def register(app: typer.Typer) -> None:
             "classifier in its metadata, so that it classifies that segmenter's instances."),
         log: Path | None = _LOG,
     ) -> None:
-        """The light instance classifier (the category of each instance the RGB-D segmenter
-        finds, from its crop, silhouette, depth and metric extent), trained on synthetic scenes
-        and exported to ONNX.
+        """The light instance classifier, trained on synthetic scenes and exported to ONNX.
+
+        It gives each instance the RGB-D segmenter finds its category, from its crop,
+        silhouette, depth and metric extent.
         """
         console = stderr_console()
         with user_errors(console):
