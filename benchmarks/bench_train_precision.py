@@ -35,6 +35,7 @@ Prints JSON on stdout.
 
 from __future__ import annotations
 
+import functools
 import json
 import statistics
 import time
@@ -134,13 +135,13 @@ def _from_checkpoint(make, weights: dict):
     return network
 
 
-def deformnet_problem(args):
+def deformnet_problem(args, held):
     """(network, batch, losses_of, has_layout, facts) of the DeformNet checkpoint."""
     import torch
 
     from spdpose.train.deformnet_train import TrainSettings, forward_losses, make_batch
 
-    saved, data, priors = heldout_checkpoint.load(args)
+    saved, data, priors = held()
     settings = TrainSettings(**saved["settings"])
 
     def network(channels_last: bool):
@@ -161,7 +162,7 @@ def deformnet_problem(args):
     return network, batch, losses_of, True, facts
 
 
-def segmenter_problem(args):
+def segmenter_problem(args, held):  # noqa: ARG001 - its own frames
     """(network, batch, losses_of, has_layout, facts) of the segmenter checkpoint."""
     import torch
 
@@ -201,7 +202,7 @@ def segmenter_problem(args):
     return network, batch, losses_of, True, facts
 
 
-def classifier_problem(args):
+def classifier_problem(args, held):
     """(network, batch, losses_of, has_layout, facts) of the classifier checkpoint."""
     import torch
 
@@ -217,7 +218,7 @@ def classifier_problem(args):
     saved = torch.load(args.classifier, weights_only=True)
     settings = ClassifierSettings(**saved["settings"])
     spec = ClassifierSpec(**saved["spec"])
-    _, data, _ = heldout_checkpoint.load(args)
+    _, data, _ = held()
     if data.crops.shape[1] != spec.crop_size:
         raise SystemExit(f"the DeformNet's cut is {data.crops.shape[1]} px, the classifier's "
                          f"{spec.crop_size} px")
@@ -238,7 +239,7 @@ def classifier_problem(args):
     return network, batch, losses_of, True, facts
 
 
-def priors_problem(args):
+def priors_problem(args, held):  # noqa: ARG001 - its own shapes
     """(network, batch, losses_of, has_layout, facts) of the priors autoencoder."""
     import torch
 
@@ -274,6 +275,10 @@ def main() -> None:  # noqa: D103
     ap.add_argument("--rounds", type=int, default=12)
     ap.add_argument("--batches", type=int, default=8)
     args = ap.parse_args()
+    if args.rounds < 3:
+        ap.error("--rounds must be at least 3 (the first two are warm-up)")
+    if args.batches < 2:
+        ap.error("--batches must be at least 2 (gradients are compared between batches)")
     if args.segmenter is not None and args.segmenter_cache is None:
         ap.error("--segmenter needs --segmenter-cache")
     problems = {"deformnet": deformnet_problem}
@@ -284,8 +289,11 @@ def main() -> None:  # noqa: D103
     if args.shapes is not None:
         problems["priors"] = priors_problem
     report = {"threads": args.threads, "rounds": args.rounds}
+    # The DeformNet's and the classifier's batches come from the same held-out instances:
+    # read them (and the checkpoint) once.
+    held = functools.cache(lambda: heldout_checkpoint.load(args))
     for name, make in problems.items():
-        network, batch, losses_of, has_layout, facts = make(args)
+        network, batch, losses_of, has_layout, facts = make(args, held)
         report[name] = facts | measure(network, batch, losses_of, has_layout,
                                        rounds=args.rounds, batches=args.batches)
     print(json.dumps(report, indent=1))
