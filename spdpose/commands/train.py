@@ -166,6 +166,7 @@ def register(app: typer.Typer) -> None:
                 LITE_CONFIG,
                 LITE_CROP,
                 TrainSettings,
+                checkpoint_network,
                 train_deformnet,
                 training_facts,
             )
@@ -178,6 +179,12 @@ def register(app: typer.Typer) -> None:
             _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
+            # The network is the checkpoint's (a grown one: `spdpose train grow`), else the
+            # light configuration.
+            try:
+                cfg, grown_from = checkpoint_network(ckpt) or (LITE_CONFIG, None)
+            except ValueError as err:
+                raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
             say = _stamped_log(console, log)
 
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
@@ -188,7 +195,7 @@ def register(app: typer.Typer) -> None:
                                      seed=seed)
             with _interruptible(console, ckpt):
                 net, state, settings = train_deformnet(
-                    instances, prior_arr, ckpt, settings=settings, threads=threads,
+                    instances, prior_arr, ckpt, settings=settings, cfg=cfg, threads=threads,
                     precision=precision,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say)
             say(f"{stop_summary(asdict(state), 'samples')}; checkpoint {ckpt}")
@@ -198,11 +205,67 @@ def register(app: typer.Typer) -> None:
                 n_pts=1024, name=output.stem,
                 description=f"light DeformNet trained by spdpose on synthetic scenes with priors "
                 f"{priors.name}",
-                extra_metadata={"spdpose.network_config": json.dumps(LITE_CONFIG.to_dict()),
+                extra_metadata={"spdpose.network_config": json.dumps(cfg.to_dict()),
                                 "spdpose.training": training_facts(state, settings,
-                                                                   len(instances))})
+                                                                   len(instances),
+                                                                   grown_from)})
             diff = max(report.max_abs_diff_assign, report.max_abs_diff_deltas)
             say(f"wrote {output} (verified against PyTorch: {diff:.2g})")
+
+    @train.command("grow")
+    def grow(
+        source: Path = typer.Argument(..., help="A DeformNet training checkpoint (.pt)."),
+        output: Path = typer.Option(..., "--output", "-o", help="The grown checkpoint to "
+                                    "write; train it with `train deformnet --checkpoint`."),
+        stem: int | None = typer.Option(None, "--stem", help="Channels of the first "
+                                        "convolution."),
+        widths: str | None = typer.Option(None, "--widths", help="Channels of backbone "
+                                          "layers 1-4, e.g. 32,64,128,128."),
+        blocks: str | None = typer.Option(None, "--blocks", help="Residual blocks per "
+                                          "backbone layer, e.g. 2,2,2,2."),
+        seed: int = _SEED,
+    ) -> None:
+        """A DeformNet checkpoint with a wider or deeper colour backbone, the same function.
+
+        New channels and blocks start so that the outputs are unchanged; training goes on
+        from the same step, with Adam's moments kept for the old weights.
+        """
+        console = stderr_console()
+        with user_errors(console):
+            from spdpose.errors import InputError
+            from spdpose.train import require_torch
+
+            require_torch()
+            from spdpose.train.grow import grow_checkpoint
+
+            def four(name: str, text: str | None) -> tuple[int, int, int, int] | None:
+                if text is None:
+                    return None
+                try:
+                    values = tuple(int(v) for v in text.split(","))
+                except ValueError:
+                    values = ()
+                if len(values) != 4 or min(values) < 1:
+                    raise InputError(name, f"four positive integers separated by commas, got "
+                                     f"{text!r}")
+                return values  # type: ignore[return-value]
+
+            if not source.is_file():
+                raise InputError(source, "checkpoint not found")
+            if stem is not None and stem < 1:
+                raise InputError("--stem", f"must be positive, got {stem}")
+            if output.resolve() == source.resolve():
+                raise InputError(output, "must differ from the source checkpoint")
+            try:
+                old, new = grow_checkpoint(source, output, stem=stem,
+                                           widths=four("--widths", widths),
+                                           blocks=four("--blocks", blocks), seed=seed)
+            except ValueError as err:
+                raise InputError(source, str(err).removeprefix(f"{source}: ")) from None
+            console.print(f"wrote {output}: stem {old.stem} -> {new.stem}, widths "
+                          f"{','.join(map(str, old.widths))} -> {','.join(map(str, new.widths))}"
+                          f", blocks {','.join(map(str, old.blocks))} -> "
+                          f"{','.join(map(str, new.blocks))}", markup=False)
 
     @train.command("segmenter")
     def segmenter(

@@ -238,6 +238,8 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
     if "settings" in ckpt.saved:
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
         ckpt.extra["settings"] = asdict(settings)
+    if "grown_from" in ckpt.saved:  # spdpose.train.grow: kept in every later save
+        ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
     priors = np.ascontiguousarray(priors, np.float32)
     net.train()
     state = ckpt.state
@@ -272,8 +274,26 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
     return net, TrainState(**state), settings
 
 
-def training_facts(state: TrainState, settings: TrainSettings, n_instances: int) -> str:
-    """JSON for the exported model's metadata: how long and on how much it was trained."""
-    return json.dumps({"steps": state.step, "samples_seen": state.samples,
-                       "train_seconds": round(state.seconds, 1), "instances": n_instances,
-                       "precision_steps": state.precision_steps, "settings": asdict(settings)})
+def checkpoint_network(path: Path) -> tuple[DeformNetConfig, dict | None] | None:
+    """The network configuration a DeformNet checkpoint holds, and what it was grown from
+    (:mod:`spdpose.train.grow`; None if it was not); None when there is no file.
+    """
+    if not path.is_file():
+        return None
+    saved = torch.load(path, weights_only=True)
+    if "config" not in saved:
+        raise ValueError(f"{path}: not a DeformNet training checkpoint")
+    return DeformNetConfig.from_dict(saved["config"]), saved.get("grown_from")
+
+
+def training_facts(state: TrainState, settings: TrainSettings, n_instances: int,
+                   grown_from: dict | None = None) -> str:
+    """JSON for the exported model's metadata: how long and on how much it was trained (and,
+    for a grown network, from which configuration at which step).
+    """
+    facts = {"steps": state.step, "samples_seen": state.samples,
+             "train_seconds": round(state.seconds, 1), "instances": n_instances,
+             "precision_steps": state.precision_steps, "settings": asdict(settings)}
+    if grown_from is not None:
+        facts["grown_from"] = grown_from
+    return json.dumps(facts)
