@@ -17,7 +17,7 @@ from spdpose import __version__
 from spdpose.align import ransac_umeyama
 from spdpose.blas_threads import SerialBlas
 from spdpose.camera import Intrinsics, backproject
-from spdpose.categories import class_id
+from spdpose.categories import class_id, implausible_size
 from spdpose.deformnet import DeformNetSession
 from spdpose.detections import Detection
 from spdpose.errors import InputError
@@ -161,6 +161,14 @@ class Predictor:
             self._predict_network(frame, detections, rng, doc)
         if not detections:
             doc.warnings.append("no detections in this frame")
+        for obj in doc.objects:
+            # A warning only: a metre-long "laptop" is a false detection (often the background
+            # taken for an object) or depth in other units, and a user should hear so.
+            why = implausible_size(obj.category, obj.size) if obj.status == "ok" else None
+            if why is not None:
+                doc.warnings.append(f"object {obj.instance_id} ({obj.category}): {why}; "
+                                    "probably a false detection, or depth in other units "
+                                    "(--depth-scale)")
         return doc
 
     def _predict_network(self, frame: Frame, detections: list[Detection],

@@ -70,3 +70,34 @@ def test_same_seed_same_bytes(box_scene, tmp_path):
                 "-o", tmp_path / str(k), "--no-timings", "--seed", "5")
         docs.append((tmp_path / str(k) / "0000.json").read_bytes())
     assert docs[0] == docs[1]
+
+
+def test_implausible_sizes_are_warned_about_and_nothing_else_changes(box_scene, nocs_result):
+    # The same frame with the depth read in centimetres-as-millimetres (--depth-scale 100 makes
+    # every distance 10x): every box is 10x too large, far beyond any real object of its
+    # category, and each gets one warning; the poses are the same up to that scale.
+    _, doc = nocs_result
+    assert not any("box diagonal" in w for w in doc["warnings"])
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--nocs-map",
+                  box_scene["coord"], "--depth-scale", "100", "-o", "-")
+    assert res.exit_code == 0, res.stderr
+    scaled = json.loads(res.stdout)
+    warned = [w for w in scaled["warnings"] if "box diagonal" in w]
+    assert len(warned) == len(scaled["objects"]) == 4
+    for w, obj, before in zip(warned, scaled["objects"], doc["objects"], strict=True):
+        assert w.startswith(f"object {obj['instance_id']} ({obj['category']}): ")
+        np.testing.assert_allclose(obj["size"], 10 * np.array(before["size"]), rtol=1e-3)
+        np.testing.assert_allclose(obj["rotation"], before["rotation"], atol=1e-3)
+
+
+def test_plausible_diagonals_are_the_synthetic_ranges_widened():
+    from spdpose.categories import PLAUSIBLE_DIAGONAL_M, implausible_size
+    from spdpose.synth.scene import SCALE_RANGE_M
+
+    for cat, (low, high) in SCALE_RANGE_M.items():
+        assert PLAUSIBLE_DIAGONAL_M[cat] == pytest.approx((low / 2, 2 * high))
+    # a 30 x 20 x 25 cm laptop is fine; a 1.09 x 0.89 x 1.26 m one (diagonal 1.89) is not
+    assert implausible_size("laptop", (0.30, 0.20, 0.25)) is None
+    why = implausible_size("laptop", (1.09, 0.89, 1.26))
+    assert why is not None and "1.89 m" in why and "0.17-1.10 m" in why
+    assert implausible_size("mug", (0.02, 0.02, 0.02)) is not None  # diagonal 3.5 cm
