@@ -33,7 +33,7 @@ from spdpose.errors import InputError
 from spdpose.instance_classifier import InstanceClassifier, load_classifier
 from spdpose.onnx_session import OpenedModel
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
-from spdpose.segment import DEFAULT_SCORE_THRESHOLD, score_threshold_from_metadata
+from spdpose.segment import score_threshold_from_metadata
 
 KIND = "segmenter-rgbd"
 CONTRACT_VERSION = 1
@@ -296,7 +296,7 @@ class RgbdSegmenter:
         return RgbdMaps(class_logits[0, :, :h, :w], boundary[0, 0, :h, :w], small_d)
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
+               score_threshold: float | None = None, max_objects: int | None = None,
                intrinsics: Intrinsics | None = None) -> list[Detection]:
         """Detections of one frame, best score first.
 
@@ -305,7 +305,11 @@ class RgbdSegmenter:
             depth_m: (H, W) float metres (0 = missing); required.
             intrinsics: the camera; required when the segmenter has an instance classifier
                 (its metric-extent input).
+            score_threshold: minimum score kept; None: the file's own
+                (:attr:`default_score_threshold`, as ``spdpose predict`` uses).
         """
+        if score_threshold is None:
+            score_threshold = self.default_score_threshold
         if depth_m is None:
             raise InputError(self.path, "this segmenter needs the depth image")
         if self.classifier is not None and intrinsics is None:

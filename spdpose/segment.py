@@ -110,7 +110,7 @@ class OnnxSegmenter:
                 "sha256": self.sha256, "categories": sorted(set(self.label_map.values()))}
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
+               score_threshold: float | None = None, max_objects: int | None = None,
                intrinsics: Intrinsics | None = None) -> list[Detection]:
         """Detections of one image (``depth_m`` and ``intrinsics`` are not used: this contract
         sees colour only).
@@ -119,9 +119,12 @@ class OnnxSegmenter:
             rgb: (H, W, 3) uint8 RGB.
             depth_m: unused (the image-only contract); accepted so that every segmenter is
                 called alike.
-            score_threshold: minimum score kept.
+            score_threshold: minimum score kept; None: the file's own
+                (:attr:`default_score_threshold`, as ``spdpose predict`` uses).
             max_objects: keep at most this many, best first.
         """
+        if score_threshold is None:
+            score_threshold = self.default_score_threshold
         h, w = rgb.shape[:2]
         image = np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
         boxes, labels, scores, masks = self._session.run(
@@ -146,10 +149,11 @@ class Segmenter(Protocol):
     default_score_threshold: float
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float = DEFAULT_SCORE_THRESHOLD, max_objects: int | None = None,
+               score_threshold: float | None = None, max_objects: int | None = None,
                intrinsics: Intrinsics | None = None) -> list[Detection]:
         """Detections of one frame, best first (``intrinsics``: the camera, for segmenters
-        whose second stage measures the instances).
+        whose second stage measures the instances; ``score_threshold`` None: the file's own,
+        :attr:`default_score_threshold`).
         """
 
     def info(self) -> dict:

@@ -84,6 +84,33 @@ def test_predict_with_no_model_flags_uses_both(tmp_path):
         assert obj["category"] in CATEGORIES and all(s > 0 for s in obj["size"])
 
 
+def test_python_api_with_the_bundled_models_gives_what_predict_gives(tmp_path):
+    # The README's Python example for the bundled models: the segmenter's detect() without a
+    # threshold uses the file's own (as `spdpose predict` does), and the results equal the CLI's.
+    from spdpose import Predictor, load_frame, load_intrinsics
+
+    segmenter = open_segmenter(default_segmenter())
+    frame = load_frame(FRAME / "0007_color.png", FRAME / "0007_depth.png",
+                       load_intrinsics(FRAME / "intrinsics.json"))
+    dets = segmenter.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    explicit = segmenter.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics,
+                                score_threshold=segmenter.default_score_threshold)
+    loose = segmenter.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics,
+                             score_threshold=0.0)
+    assert [(d.category, d.score) for d in dets] == [(d.category, d.score) for d in explicit]
+    assert all(d.score >= segmenter.default_score_threshold for d in dets)
+    assert len(loose) >= len(dets)
+    result = Predictor(default_deformnet()).predict(frame, dets, seed=0)
+    res = run_cli("predict", FRAME / "0007_color.png", FRAME / "0007_depth.png", "-o", "-",
+                  "--no-timings")
+    assert res.exit_code == 0, res.stderr
+    cli = json.loads(res.stdout)["objects"]
+    assert [o.category for o in result.objects] == [o["category"] for o in cli]
+    for obj, other in zip(result.objects, cli, strict=True):
+        np.testing.assert_allclose(obj.translation, other["translation"], atol=1e-9)
+        np.testing.assert_allclose(obj.size, other["size"], atol=1e-9)
+
+
 def test_models_command_lists_the_bundled_files():
     res = run_cli("models", "--json")
     assert res.exit_code == 0
