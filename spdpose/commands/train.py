@@ -227,8 +227,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """A DeformNet checkpoint with a wider or deeper colour backbone, the same function.
 
-        New channels and blocks start so that the outputs are unchanged; training goes on
-        from the same step, with Adam's moments kept for the old weights.
+        New channels and blocks start so that the outputs are unchanged.
+
+        Training goes on from the same step, with Adam's moments kept for the old weights.
         """
         console = stderr_console()
         with user_errors(console):
@@ -361,8 +362,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """The light instance classifier, trained on synthetic scenes and exported to ONNX.
 
-        It gives each instance the RGB-D segmenter finds its category, from its crop,
-        silhouette, depth and metric extent.
+        Each instance the segmenter finds gets its category from its crop, silhouette, depth, extent.
         """
         console = stderr_console()
         with user_errors(console):
