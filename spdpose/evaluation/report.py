@@ -115,10 +115,10 @@ def print_table(console: Console, result: EvaluationResult, accuracy: bool = Fal
     for name, label in kinds:
         table = Table(title=f"NOCS {label}, IoU mode '{result.iou_mode}' "
                       f"({MODE_NOTES[result.iou_mode]}), {result.n_frames} frame(s)")
-        table.add_column("category")
+        table.add_column("category", no_wrap=True)
         table.add_column("GT", justify="right")
-        for col in COLUMNS:
-            table.add_column(col, justify="right")
+        for col in COLUMNS:  # "5°2cm" on screen (the table fits 80 columns), "5deg2cm" in JSON
+            table.add_column(col.replace("deg", "°"), justify="right", no_wrap=True)
         rows = result.headline(name)
         for c, cat in enumerate(CATEGORIES):
             table.add_row(cat, str(int(result.n_gt[c])), *(_fmt(rows[cat][k]) for k in COLUMNS))

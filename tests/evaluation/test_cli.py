@@ -54,6 +54,13 @@ def test_table_json_file_and_plot(tmp_path, scenes):
     assert result.exit_code == 0, result.stderr
     assert "IoU mode 'fixed'" in result.stderr and "mAP" in result.stderr
     assert "accuracy" in result.stderr
+    # Rich lays the table out in 80 columns here (stderr is not a terminal): every header
+    # whole, the thresholds with a degree sign on screen and their JSON names in the file
+    lines = result.stderr.splitlines()
+    header = next(line for line in lines if "category" in line)
+    for col in ("GT", "3D25", "3D50", "3D75", "5°2cm", "5°5cm", "10°2cm", "10°5cm"):
+        assert f" {col} " in header, (col, header)
+    assert max(len(line) for line in lines) <= 80
     doc = json.loads(out.read_text())
     assert set(doc["mAP"]) == set(COLUMNS)
     assert len(doc["curves"]["iou"]["ap"]["mAP"]) == 101
