@@ -92,8 +92,9 @@ def grow_state(state: dict[str, torch.Tensor], old_cfg: DeformNetConfig,
         state: the old network's state dict.
         seed: seed of the new channels' and blocks' initialisation.
     """
-    torch.manual_seed(seed)
-    fresh = DeformNet(new_cfg, select_rows=True).state_dict()
+    with torch.random.fork_rng(devices=[]):  # the caller's random state stays as it was
+        torch.manual_seed(seed)
+        fresh = DeformNet(new_cfg, select_rows=True).state_dict()
     out = {}
     for key, value in fresh.items():
         if key not in state:  # a new residual block: identity while its conv2 is zero
