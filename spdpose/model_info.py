@@ -26,7 +26,10 @@ class ModelInfo:
         gflop: multiply-adds x 2 of one instance (batch 1), in GFLOP, counting Conv, MatMul and
             Gemm; None when shapes could not be inferred.
         sizes: input sizes from the metadata (crop_size, n_pts, nv_prior).
-        metadata: all metadata entries except the bulky priors.
+        metadata: the metadata entries, those of 200 characters or more (the priors, the
+            training record) summarised by their length.
+        training: the ``spdpose.training`` record of a file spdpose trained, parsed ({} when
+            there is none).
     """
 
     path: Path
@@ -38,12 +41,34 @@ class ModelInfo:
     gflop: float | None
     sizes: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    training: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """Plain dict for JSON output."""
         return {"path": str(self.path), "kind": self.kind, "name": self.name,
                 "categories": self.categories, "opset": self.opset, "n_params": self.n_params,
-                "gflop_per_instance": self.gflop, "sizes": self.sizes, "metadata": self.metadata}
+                "gflop_per_instance": self.gflop, "sizes": self.sizes, "metadata": self.metadata,
+                "training": self.training}
+
+    def training_summary(self) -> str | None:
+        """``"111,500 steps, 1,784,000 samples, 20.7 h of training"`` (the trainers name these
+        differently), with what a grown network was grown from; None without a record.
+        """
+        t = self.training
+        steps = t.get("steps", t.get("step"))
+        samples = t.get("samples_seen", t.get("samples"))
+        seconds = t.get("train_seconds", t.get("seconds"))
+        if not isinstance(steps, int):
+            return None
+        parts = [f"{steps:,} steps"]
+        if isinstance(samples, int):
+            parts.append(f"{samples:,} samples")
+        if isinstance(seconds, int | float):
+            parts.append(f"{seconds / 3600:.1f} h of training")
+        grown = t.get("grown_from")
+        if isinstance(grown, dict) and isinstance(grown.get("step"), int):
+            parts.append(f"backbone grown at step {grown['step']:,}")
+        return ", ".join(parts)
 
 
 def _dims(value_info) -> list[int] | None:
@@ -151,8 +176,13 @@ def inspect_model(path: str | Path) -> ModelInfo:
         gflop = count_flops(model, {"h": round(480 * scale), "w": round(640 * scale)})
     else:
         gflop = count_flops(model) if kind != "segmenter" else None
+    try:
+        training = json.loads(meta.get("spdpose.training", "{}"))
+    except json.JSONDecodeError:
+        training = {}
     return ModelInfo(path, kind, meta.get("spdpose.name", path.stem), categories, int(opset),
-                     n_params, gflop, sizes, shown)
+                     n_params, gflop, sizes, shown,
+                     training if isinstance(training, dict) else {})
 
 
 def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:

@@ -74,3 +74,35 @@ def test_set_model_metadata_keeps_other_entries_and_refuses_a_non_model(tiny_mod
     assert bad.read_bytes() == b"\x00garbage"
     with pytest.raises(InputError, match="model file not found"):
         set_model_metadata(tmp_path / "missing.onnx", {"spdpose.name": "x"})
+
+
+def test_a_trained_file_shows_its_training_record():
+    # The bundled DeformNet's spdpose.training, read here straight from the ONNX metadata,
+    # appears whole in --json and summarised in the table.
+    import onnx
+
+    from spdpose.models import default_deformnet
+
+    path = default_deformnet()
+    raw = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    record = json.loads(raw["spdpose.training"])
+    res = run_cli("models", path, "--json")
+    assert res.exit_code == 0
+    assert json.loads(res.stdout)[0]["training"] == record
+    res = run_cli("models", path)
+    row = next(line for line in res.stdout.splitlines() if "trained" in line)
+    assert f"{record['steps']:,} steps" in row and f"{record['samples_seen']:,} samples" in row
+    assert f"{record['train_seconds'] / 3600:.1f} h of training" in row
+
+
+def test_training_summary_reads_both_trainers_key_names(tiny_model):
+    from dataclasses import replace
+
+    info = inspect_model(tiny_model)
+    assert info.training == {} and info.training_summary() is None
+    seg = replace(info, training={"step": 54000, "samples": 432000, "seconds": 14634.0})
+    assert seg.training_summary() == "54,000 steps, 432,000 samples, 4.1 h of training"
+    grown = replace(info, training={"steps": 20, "samples_seen": 320, "train_seconds": 36.0,
+                                    "grown_from": {"step": 7, "config": {}, "seed": 0}})
+    assert grown.training_summary() == ("20 steps, 320 samples, 0.0 h of training, "
+                                        "backbone grown at step 7")

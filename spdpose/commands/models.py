@@ -22,8 +22,8 @@ def _list_table(infos: list) -> Table:
     title = "bundled models"
     if len(categories) == 1:
         title += f" ({', '.join(infos[0].categories)})"
-    table = Table(title=title, caption="spdpose models FILE: one file's input sizes and opset; "
-                  "--json: all metadata")
+    table = Table(title=title, caption="spdpose models FILE: its sizes, opset and training; "
+                  "--json: all")
     table.add_column("file", no_wrap=True)
     table.add_column("kind", no_wrap=True)
     names = any(i.name != i.path.stem for i in infos)
@@ -77,6 +77,7 @@ def register(app: typer.Typer) -> None:
                     ("parameters", f"{i.n_params:,}"),
                     ("GFLOP per 640x480 frame" if i.kind == "segmenter-rgbd"
                      else "GFLOP per instance", "-" if i.gflop is None else f"{i.gflop:.2f}"),
+                    *((("trained", i.training_summary()),) if i.training_summary() else ()),
                 ):
                     table.add_row(key, value)
                 Console().print(table)  # the answer itself: stdout
