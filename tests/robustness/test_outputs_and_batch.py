@@ -79,7 +79,10 @@ def test_depth_scale_off_by_1000_warns(frame, scale):
     doc = _doc(res)
     warning = (f"{frame['depth']}: median depth {median:.4g} m is implausible; check "
                f"--depth-scale (now {scale:g} units per metre)")
-    assert doc["warnings"] == [warning]
+    assert doc["warnings"][0] == warning
+    # every box is then 1000x off too, and each object says so (the implausible-size warning)
+    rest = doc["warnings"][1:]
+    assert len(rest) == len(doc["objects"]) and all("box diagonal" in w for w in rest)
     assert doc["inputs"]["depth_scale"] == scale
 
 
