@@ -68,6 +68,7 @@ def register(app: typer.Typer) -> None:
                 return
             if model is not None:
                 i = infos[0]
+                trained = i.training_summary()
                 table = Table(title=str(i.path), show_header=False)
                 table.add_column("field", style="bold")
                 table.add_column("value")
@@ -77,7 +78,7 @@ def register(app: typer.Typer) -> None:
                     ("parameters", f"{i.n_params:,}"),
                     ("GFLOP per 640x480 frame" if i.kind == "segmenter-rgbd"
                      else "GFLOP per instance", "-" if i.gflop is None else f"{i.gflop:.2f}"),
-                    *((("trained", i.training_summary()),) if i.training_summary() else ()),
+                    *((("trained", trained),) if trained else ()),
                 ):
                     table.add_row(key, value)
                 Console().print(table)  # the answer itself: stdout

@@ -21,10 +21,8 @@ from pathlib import Path
 
 import torch
 
-from spdpose.train.network import DeformNet, DeformNetConfig
+from spdpose.train.network import BACKBONE_PLAN, DeformNet, DeformNetConfig, has_projection
 
-#: The configuration fields a growth may change.
-GROWABLE = ("stem", "widths", "blocks")
 _UP_1 = "psp.up_1.conv.0.weight"
 
 
@@ -58,8 +56,8 @@ def grown_config(old: DeformNetConfig, *, stem: int | None = None,
 def _projected(cfg: DeformNetConfig) -> list[bool]:
     """Per backbone layer: whether its first block has a 1x1 projection shortcut."""
     inputs = (cfg.stem, *cfg.widths[:3])
-    return [stride != 1 or c_in != c_out
-            for stride, c_in, c_out in zip((1, 2, 1, 1), inputs, cfg.widths, strict=True)]
+    return [has_projection(c_in, c_out, stride)
+            for (stride, _), c_in, c_out in zip(BACKBONE_PLAN, inputs, cfg.widths, strict=True)]
 
 
 def _embed(old: torch.Tensor, new: torch.Tensor, key: str, old_cfg: DeformNetConfig,

@@ -62,6 +62,16 @@ class DeformNetConfig:
         return DeformNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
+#: Per backbone layer (1..4): the stride of its first block and the dilation of the blocks after
+#: it (the first block of every layer keeps dilation 1, as in the reference).
+BACKBONE_PLAN: tuple[tuple[int, int], ...] = ((1, 1), (2, 1), (1, 2), (1, 4))
+
+
+def has_projection(c_in: int, c_out: int, stride: int) -> bool:
+    """Whether a :class:`BasicBlock` has a 1x1 projection shortcut instead of the identity."""
+    return stride != 1 or c_in != c_out
+
+
 class BasicBlock(nn.Module):
     """ResNet basic block without BatchNorm: conv3x3, ReLU, conv3x3, + shortcut, ReLU."""
 
@@ -72,7 +82,7 @@ class BasicBlock(nn.Module):
         self.conv2 = nn.Conv2d(c_out, c_out, 3, 1, padding=dilation, dilation=dilation, bias=False)
         self.relu = nn.ReLU(inplace=True)
         self.downsample = (nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False))
-                           if stride != 1 or c_in != c_out else None)
+                           if has_projection(c_in, c_out, stride) else None)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
         shortcut = x if self.downsample is None else self.downsample(x)
@@ -88,11 +98,8 @@ class Backbone(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, 2, padding=1)
         c = cfg.stem
-        # (stride, dilation of the blocks after the first): the first block of every layer
-        # keeps dilation 1, as in the reference.
-        plan = [(1, 1), (2, 1), (1, 2), (1, 4)]
-        for k, (width, n, (stride, dilation)) in enumerate(zip(cfg.widths, cfg.blocks, plan,
-                                                                strict=True)):
+        for k, (width, n, (stride, dilation)) in enumerate(zip(cfg.widths, cfg.blocks,
+                                                                BACKBONE_PLAN, strict=True)):
             blocks = [BasicBlock(c, width, stride)]
             blocks += [BasicBlock(width, width, dilation=dilation) for _ in range(n - 1)]
             setattr(self, f"layer{k + 1}", nn.Sequential(*blocks))
