@@ -175,6 +175,7 @@ def segmenter_problem(args, held):  # noqa: ARG001 - its own frames
         class_weights,
         make_seg_batch,
         segmenter_losses,
+        segnet_config,
     )
 
     saved = torch.load(args.segmenter, weights_only=True)
@@ -186,7 +187,7 @@ def segmenter_problem(args, held):  # noqa: ARG001 - its own frames
         weight = torch.from_numpy(class_weights(frames.classes, len(CATEGORIES) + 1,
                                                 settings.class_balance))
 
-    network = _from_checkpoint(lambda: RgbdSegNet(len(CATEGORIES)), saved["model"])
+    network = _from_checkpoint(lambda: RgbdSegNet(len(CATEGORIES), segnet_config(saved)), saved["model"])
 
     def batch(k: int) -> tuple:
         rng = np.random.default_rng([7, k])

@@ -67,7 +67,9 @@ class ModelInfo:
             parts.append(f"{seconds / 3600:.1f} h of training")
         grown = t.get("grown_from")
         if isinstance(grown, dict) and isinstance(grown.get("step"), int):
-            parts.append(f"backbone grown at step {grown['step']:,}")
+            # (a widened segmenter's old configuration has a decoder width; a DeformNet's not)
+            what = "widened" if "decoder" in (grown.get("config") or {}) else "backbone grown"
+            parts.append(f"{what} at step {grown['step']:,}")
         return ", ".join(parts)
 
 

@@ -167,13 +167,13 @@ def test_bundled_deformnet_is_the_committed_checkpoint():
 
 def test_bundled_segmenter_is_the_committed_checkpoint():
     torch = _torch_or_skip()
-    from spdpose.train.segmenter import RgbdSegNet
+    from spdpose.train.segmenter import RgbdSegNet, segnet_config
 
     saved = torch.load(ROOT / "models/checkpoints/segmenter_lite.pt", weights_only=True)
     seg = open_segmenter(default_segmenter())
     meta = seg._session.get_modelmeta().custom_metadata_map
     assert json.loads(meta["spdpose.training"])["step"] == saved["state"]["step"]
-    net = RgbdSegNet(len(CATEGORIES))
+    net = RgbdSegNet(len(CATEGORIES), segnet_config(saved))
     net.load_state_dict(saved["model"])
     net.eval()
     x = np.random.default_rng(0).normal(0, 1, (1, 5, 96, 128)).astype(np.float32)

@@ -166,11 +166,11 @@ def test_grow_command_refusals_are_one_line_errors(tmp_path, flags, problem):
     assert not (tmp_path / "new.pt").exists()
 
 
-def test_grow_command_refuses_a_file_that_is_not_a_deformnet_checkpoint(tmp_path):
+def test_grow_command_refuses_a_file_that_is_not_a_training_checkpoint(tmp_path):
     src = tmp_path / "seg.pt"
     torch.save({"model": {}, "state": {"step": 0}}, src)
     res = run_cli("train", "grow", src, "-o", tmp_path / "new.pt", "--blocks", "2,2,2,2")
-    assert res.exit_code == 2 and "not a DeformNet training checkpoint" in res.stderr
+    assert res.exit_code == 2 and "not a DeformNet or segmenter training checkpoint" in res.stderr
     res = run_cli("train", "grow", tmp_path / "missing.pt", "-o", tmp_path / "n.pt")
     assert res.exit_code == 2 and "checkpoint not found" in res.stderr
 

@@ -214,20 +214,27 @@ def register(app: typer.Typer) -> None:
 
     @train.command("grow")
     def grow(
-        source: Path = typer.Argument(..., help="A DeformNet training checkpoint (.pt)."),
+        source: Path = typer.Argument(..., help="A DeformNet or segmenter training "
+                                      "checkpoint (.pt)."),
         output: Path = typer.Option(..., "--output", "-o", help="The grown checkpoint to "
-                                    "write; train it with `train deformnet --checkpoint`."),
-        stem: int | None = typer.Option(None, "--stem", help="Channels of the first "
-                                        "convolution."),
-        widths: str | None = typer.Option(None, "--widths", help="Channels of backbone "
-                                          "layers 1-4, e.g. 32,64,128,128."),
-        blocks: str | None = typer.Option(None, "--blocks", help="Residual blocks per "
-                                          "backbone layer, e.g. 2,2,2,2."),
+                                    "write; train it with `train deformnet` or `train "
+                                    "segmenter --checkpoint`."),
+        stem: int | None = typer.Option(None, "--stem", help="DeformNet: channels of the "
+                                        "first convolution."),
+        widths: str | None = typer.Option(None, "--widths", help="DeformNet: channels of "
+                                          "backbone layers 1-4, e.g. 32,64,128,128. "
+                                          "Segmenter: of its encoder stages, e.g. "
+                                          "48,64,128,192."),
+        blocks: str | None = typer.Option(None, "--blocks", help="DeformNet: residual "
+                                          "blocks per backbone layer, e.g. 2,2,2,2."),
+        decoder: int | None = typer.Option(None, "--decoder", help="Segmenter: channels of "
+                                           "its last decoder stage."),
         seed: int = _SEED,
     ) -> None:
-        """A DeformNet checkpoint with a wider or deeper colour backbone, the same function.
+        """A wider (or, for DeformNet, deeper) network from a checkpoint, the same function.
 
-        New channels and blocks start so that the outputs are unchanged.
+        New channels and blocks start so that the outputs are unchanged. For DeformNet the
+        colour backbone grows; for the RGB-D segmenter the encoder and decoder widen.
 
         Training goes on from the same step, with Adam's moments kept for the old weights.
         """
@@ -237,7 +244,11 @@ def register(app: typer.Typer) -> None:
             from spdpose.train import require_torch
 
             require_torch()
+            import torch
+
+            from spdpose.train.checkpoint import checkpoint_kind
             from spdpose.train.grow import grow_checkpoint
+            from spdpose.train.grow_segmenter import grow_segmenter_checkpoint
 
             def four(name: str, text: str | None) -> tuple[int, int, int, int] | None:
                 if text is None:
@@ -251,22 +262,45 @@ def register(app: typer.Typer) -> None:
                                      f"{text!r}")
                 return values  # type: ignore[return-value]
 
+            def joined(values) -> str:
+                return ",".join(map(str, values))
+
             if not source.is_file():
                 raise InputError(source, "checkpoint not found")
-            if stem is not None and stem < 1:
-                raise InputError("--stem", f"must be positive, got {stem}")
+            for name, value in (("--stem", stem), ("--decoder", decoder)):
+                if value is not None and value < 1:
+                    raise InputError(name, f"must be positive, got {value}")
             if output.resolve() == source.resolve():
                 raise InputError(output, "must differ from the source checkpoint")
             try:
-                old, new = grow_checkpoint(source, output, stem=stem,
-                                           widths=four("--widths", widths),
-                                           blocks=four("--blocks", blocks), seed=seed)
+                saved = torch.load(source, weights_only=True)
+            except Exception as err:  # noqa: BLE001 - any unreadable file is the user's input
+                raise InputError(source, f"not a readable training checkpoint "
+                                 f"({type(err).__name__})") from None
+            kind = checkpoint_kind(saved) if isinstance(saved, dict) else None
+            if kind not in ("deformnet", "segmenter"):
+                raise InputError(source, "not a DeformNet or segmenter training checkpoint")
+            foreign = (("--decoder", decoder),) if kind == "deformnet" else (
+                ("--stem", stem), ("--blocks", blocks))
+            for name, value in foreign:
+                if value is not None:
+                    raise InputError(name, f"does not apply to a {kind} checkpoint")
+            width_values, block_values = four("--widths", widths), four("--blocks", blocks)
+            try:
+                if kind == "deformnet":
+                    old, new = grow_checkpoint(source, output, stem=stem, widths=width_values,
+                                               blocks=block_values, seed=seed, saved=saved)
+                    change = (f"stem {old.stem} -> {new.stem}, widths {joined(old.widths)} -> "
+                              f"{joined(new.widths)}, blocks {joined(old.blocks)} -> "
+                              f"{joined(new.blocks)}")
+                else:
+                    old, new = grow_segmenter_checkpoint(source, output, widths=width_values,
+                                                         decoder=decoder, seed=seed, saved=saved)
+                    change = (f"segmenter widths {joined(old.widths)} -> {joined(new.widths)}, "
+                              f"decoder {old.decoder} -> {new.decoder}")
             except ValueError as err:
                 raise InputError(source, str(err).removeprefix(f"{source}: ")) from None
-            console.print(f"wrote {output}: stem {old.stem} -> {new.stem}, widths "
-                          f"{','.join(map(str, old.widths))} -> {','.join(map(str, new.widths))}"
-                          f", blocks {','.join(map(str, old.blocks))} -> "
-                          f"{','.join(map(str, new.blocks))}", markup=False)
+            console.print(f"wrote {output}: {change}", markup=False)
 
     @train.command("segmenter")
     def segmenter(
@@ -302,8 +336,10 @@ def register(app: typer.Typer) -> None:
             from spdpose.rgbd_segmenter import RgbdInputSpec
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.segmenter import (
+                SEG_CONFIG,
                 SegSettings,
                 build_frames,
+                checkpoint_segnet,
                 export_segmenter,
                 train_segmenter,
             )
@@ -314,6 +350,13 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--class-balance", f"must be in [0, 1], not {class_balance}")
             _check_precision_and_threads(precision, threads)
             _check_scene_folders(list(data))
+            ckpt = checkpoint or output.with_suffix(".pt")
+            # The network is the checkpoint's (a widened one: `spdpose train grow`), else the
+            # bundled widths.
+            try:
+                cfg, grown_from = checkpoint_segnet(ckpt) or (SEG_CONFIG, None)
+            except ValueError as err:
+                raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
             say = _stamped_log(console, log)
 
             spec = RgbdInputSpec()
@@ -324,15 +367,17 @@ def register(app: typer.Typer) -> None:
             say(f"{len(frames.rgb)} training frames; precision {precision}")
             settings = SegSettings(steps=steps, batch=batch, lr=lr, seed=seed,
                                    class_balance=class_balance)
-            ckpt = checkpoint or output.with_suffix(".pt")
             with _interruptible(console, ckpt):
                 net, state = train_segmenter(
-                    frames, ckpt, spec, settings=settings, threads=threads, precision=precision,
-                    log=say, max_seconds=None if max_minutes is None else max_minutes * 60.0)
+                    frames, ckpt, spec, settings=settings, cfg=cfg, threads=threads,
+                    precision=precision, log=say,
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0)
             say(stop_summary(state, "frames seen"))
-            diff = export_segmenter(net, output, spec, name=output.stem,
-                                    training={**state, "frames": len(frames.rgb),
-                                              "class_balance": class_balance})
+            training = {**state, "frames": len(frames.rgb), "class_balance": class_balance,
+                        "network": cfg.to_dict()}
+            if grown_from is not None:
+                training["grown_from"] = grown_from
+            diff = export_segmenter(net, output, spec, name=output.stem, training=training)
             say(f"wrote {output} (verified against PyTorch: {diff:.2g})")
 
     @train.command("classifier")

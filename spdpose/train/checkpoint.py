@@ -69,6 +69,22 @@ class Checkpoint:
         tmp.replace(self.path)
 
 
+def checkpoint_kind(saved: dict) -> str | None:
+    """Which trainer wrote a loaded checkpoint: ``deformnet``, ``segmenter`` or ``classifier``
+    (by the entries each one saves beside the model); None for anything else.
+    """
+    if not {"model", "optimizer", "state"} <= saved.keys():
+        return None
+    spec = saved.get("spec")
+    if isinstance(spec, dict):
+        if "input_scale" in spec:
+            return "segmenter"
+        if "n_pts" in spec:
+            return "classifier"
+        return None
+    return "deformnet" if isinstance(saved.get("config"), dict) else None
+
+
 def precision_split(step: int, counts: dict[str, int]) -> str:
     """``"bf16 300, fp32 100, 50 unrecorded"``: a run's steps by arithmetic, in words."""
     parts = [f"{name} {n}" for name, n in sorted(counts.items())]

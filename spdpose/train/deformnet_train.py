@@ -19,7 +19,7 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from spdpose.train.checkpoint import Checkpoint, run_steps
+from spdpose.train.checkpoint import Checkpoint, checkpoint_kind, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -281,7 +281,7 @@ def checkpoint_network(path: Path) -> tuple[DeformNetConfig, dict | None] | None
     if not path.is_file():
         return None
     saved = torch.load(path, weights_only=True)
-    if "config" not in saved:
+    if checkpoint_kind(saved) != "deformnet":
         raise ValueError(f"{path}: not a DeformNet training checkpoint")
     return DeformNetConfig.from_dict(saved["config"]), saved.get("grown_from")
 

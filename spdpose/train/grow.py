@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from spdpose.train.checkpoint import checkpoint_kind
 from spdpose.train.network import BACKBONE_PLAN, DeformNet, DeformNetConfig, has_projection
 
 _UP_1 = "psp.up_1.conv.0.weight"
@@ -130,12 +131,16 @@ def _grow_optimizer(saved_opt: dict, old_names: list[str], new_net: DeformNet,
 
 def grow_checkpoint(source: Path, output: Path, *, stem: int | None = None,
                     widths: tuple[int, int, int, int] | None = None,
-                    blocks: tuple[int, int, int, int] | None = None, seed: int = 0
-                    ) -> tuple[DeformNetConfig, DeformNetConfig]:
+                    blocks: tuple[int, int, int, int] | None = None, seed: int = 0,
+                    saved: dict | None = None) -> tuple[DeformNetConfig, DeformNetConfig]:
     """Write a DeformNet training checkpoint whose backbone is grown from ``source``'s.
 
     The new file resumes like any other (``spdpose train deformnet --checkpoint OUTPUT``): the
     same step count, samples, training seconds and settings, with the grown configuration.
+
+    Args:
+        saved: ``source`` as loaded already (``torch.load(source, weights_only=True)``), if the
+            caller has it.
 
     Returns:
         The old and the new configuration.
@@ -143,8 +148,9 @@ def grow_checkpoint(source: Path, output: Path, *, stem: int | None = None,
     Raises:
         ValueError: ``source`` is not a DeformNet training checkpoint, or the sizes do not grow.
     """
-    saved = torch.load(source, weights_only=True)
-    if not {"model", "optimizer", "state", "config"} <= saved.keys():
+    if saved is None:
+        saved = torch.load(source, weights_only=True)
+    if checkpoint_kind(saved) != "deformnet":
         raise ValueError(f"{source}: not a DeformNet training checkpoint")
     old_cfg = DeformNetConfig.from_dict(saved["config"])
     new_cfg = grown_config(old_cfg, stem=stem, widths=widths, blocks=blocks)

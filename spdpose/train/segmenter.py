@@ -33,7 +33,7 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
-from spdpose.train.checkpoint import Checkpoint, run_steps
+from spdpose.train.checkpoint import Checkpoint, checkpoint_kind, run_steps
 from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -46,6 +46,53 @@ def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Seque
                                    bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
 
 
+@dataclass(frozen=True)
+class SegNetConfig:
+    """Channel widths of :class:`RgbdSegNet` (stored in the checkpoint as ``config``; files
+    written before it was kept hold the default).
+
+    Attributes:
+        widths: output channels of the encoder stages at strides 2, 4, 8 and 16.
+        decoder: channels of the last decoder stage, which the two heads read.
+    """
+
+    widths: tuple[int, int, int, int] = (24, 32, 64, 96)
+    decoder: int = 16
+
+    def to_dict(self) -> dict:
+        """Plain containers, for the checkpoint and JSON."""
+        return {"widths": list(self.widths), "decoder": self.decoder}
+
+    @staticmethod
+    def from_dict(d: dict) -> SegNetConfig:
+        """The inverse of :meth:`to_dict`."""
+        return SegNetConfig(tuple(int(w) for w in d["widths"]), int(d["decoder"]))
+
+
+#: The bundled segmenter's widths.
+SEG_CONFIG = SegNetConfig()
+
+
+def segnet_config(saved: dict) -> SegNetConfig:
+    """The network configuration of a loaded segmenter training checkpoint."""
+    return SegNetConfig.from_dict(saved["config"]) if "config" in saved else SEG_CONFIG
+
+
+def checkpoint_segnet(path: Path) -> tuple[SegNetConfig, dict | None] | None:
+    """The network configuration a segmenter checkpoint holds, and what it was widened from
+    (:mod:`spdpose.train.grow_segmenter`; None if it was not); None when there is no file.
+
+    Raises:
+        ValueError: the file is not a segmenter training checkpoint.
+    """
+    if not path.is_file():
+        return None
+    saved = torch.load(path, weights_only=True)
+    if checkpoint_kind(saved) != "segmenter":
+        raise ValueError(f"{path}: not a segmenter training checkpoint")
+    return segnet_config(saved), saved.get("grown_from")
+
+
 class RgbdSegNet(nn.Module):
     """Encoder (strides 2, 4, 8, 16; the last stage dilated) and a decoder with skip
     connections back to stride 2, then heads upsampled to the input size.
@@ -54,9 +101,10 @@ class RgbdSegNet(nn.Module):
     and boundary logits (B, 1, h, w).
     """
 
-    def __init__(self, n_cat: int = 6, widths: tuple[int, int, int, int] = (24, 32, 64, 96)):
+    def __init__(self, n_cat: int = 6, cfg: SegNetConfig = SEG_CONFIG):
         super().__init__()
-        w1, w2, w3, w4 = widths
+        w1, w2, w3, w4 = cfg.widths
+        d = cfg.decoder
         self.enc1 = _conv(5, w1, 2)
         self.enc2 = _conv(w1, w2, 2)
         self.enc3 = nn.Sequential(_conv(w2, w3, 2), _conv(w3, w3))
@@ -64,10 +112,10 @@ class RgbdSegNet(nn.Module):
                                   _conv(w4, w4, dilation=4))
         self.dec3 = _conv(w4 + w3, w3)
         self.dec2 = _conv(w3 + w2, w2)
-        self.dec1 = nn.Sequential(nn.Conv2d(w2 + w1, 16, 1, bias=False), nn.BatchNorm2d(16),
-                                  nn.ReLU(inplace=True), _conv(16, 16))
-        self.classes = nn.Conv2d(16, n_cat + 1, 1)
-        self.boundary = nn.Conv2d(16, 1, 1)
+        self.dec1 = nn.Sequential(nn.Conv2d(w2 + w1, d, 1, bias=False), nn.BatchNorm2d(d),
+                                  nn.ReLU(inplace=True), _conv(d, d))
+        self.classes = nn.Conv2d(d, n_cat + 1, 1)
+        self.boundary = nn.Conv2d(d, 1, 1)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # noqa: D102
         e1 = self.enc1(x)
@@ -265,20 +313,33 @@ def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings:
 
 
 def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
-                    settings: SegSettings, threads: int = 0, precision: str = "fp32",
-                    max_seconds: float | None = None, save_every_s: float = 300.0,
-                    log=None) -> tuple[RgbdSegNet, dict]:
+                    settings: SegSettings, cfg: SegNetConfig = SEG_CONFIG, threads: int = 0,
+                    precision: str = "fp32", max_seconds: float | None = None,
+                    save_every_s: float = 300.0, log=None) -> tuple[RgbdSegNet, dict]:
     """Train (or resume) the segmenter; returns the network and the run's state.
 
     ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
+    ``cfg`` must be the checkpoint's own (:func:`checkpoint_segnet`; a widened one comes from
+    ``spdpose train grow``). A checkpoint's ``grown_from`` is kept in every later save.
+
+    Raises:
+        ValueError: the checkpoint holds a network of another configuration.
     """
     check_precision(precision)
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(settings.seed)
-    net = RgbdSegNet(len(CATEGORIES))
+    net = RgbdSegNet(len(CATEGORIES), cfg)
     opt = torch.optim.Adam(net.parameters(), lr=settings.lr)
-    ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec)})
+
+    def same_network(saved: dict) -> None:
+        if segnet_config(saved) != cfg:
+            raise ValueError(f"{checkpoint}: checkpoint of another network configuration")
+
+    ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec),
+                                             "config": cfg.to_dict()}, check=same_network)
+    if "grown_from" in ckpt.saved:
+        ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
     state = ckpt.state
     weight = None
     if settings.class_balance:
