@@ -242,4 +242,13 @@ def test_each_trainer_refuses_the_others_checkpoint(tmp_path):
     res = run_cli("train", "segmenter", scenes, "-o", tmp_path / "s.onnx", "--batch", "1",
                   "--checkpoint", tmp_path / "dfn.pt")
     assert res.exit_code == 2 and "dfn.pt: not a segmenter training checkpoint" in res.stderr
-    assert not (tmp_path / "d.onnx").exists() and not (tmp_path / "s.onnx").exists()
+    res = run_cli("train", "classifier", scenes, "-o", tmp_path / "c.onnx", "--batch", "1",
+                  "--checkpoint", tmp_path / "seg.pt", "--cache", tmp_path / "cc")
+    assert res.exit_code == 2 and "seg.pt: not a classifier training checkpoint" in res.stderr
+    (tmp_path / "cut.pt").write_bytes((tmp_path / "dfn.pt").read_bytes()[:5000])  # truncated
+    res = run_cli("train", "deformnet", scenes, "--priors", "models/priors/priors_synth.npy",
+                  "-o", tmp_path / "d.onnx", "--checkpoint", tmp_path / "cut.pt")
+    assert res.exit_code == 2 and "cut.pt: not a readable training checkpoint" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    for name in ("d.onnx", "s.onnx", "c.onnx"):
+        assert not (tmp_path / name).exists()

@@ -160,7 +160,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.categories import CATEGORIES
-            from spdpose.train.checkpoint import stop_summary
+            from spdpose.train.checkpoint import read_checkpoint, stop_summary
             from spdpose.train.deformnet_data import build_instances
             from spdpose.train.deformnet_train import (
                 LITE_CONFIG,
@@ -182,9 +182,10 @@ def register(app: typer.Typer) -> None:
             # The network is the checkpoint's (a grown one: `spdpose train grow`), else the
             # light configuration.
             try:
-                cfg, grown_from = checkpoint_network(ckpt) or (LITE_CONFIG, None)
+                saved = read_checkpoint(ckpt, "deformnet")
             except ValueError as err:
                 raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
+            cfg, grown_from = checkpoint_network(saved)
             say = _stamped_log(console, log)
 
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
@@ -197,7 +198,8 @@ def register(app: typer.Typer) -> None:
                 net, state, settings = train_deformnet(
                     instances, prior_arr, ckpt, settings=settings, cfg=cfg, threads=threads,
                     precision=precision,
-                    max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say)
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say,
+                    saved=saved)
             say(f"{stop_summary(asdict(state), 'samples')}; checkpoint {ckpt}")
             net.eval()
             report = export_network(
@@ -244,9 +246,7 @@ def register(app: typer.Typer) -> None:
             from spdpose.train import require_torch
 
             require_torch()
-            import torch
-
-            from spdpose.train.checkpoint import checkpoint_kind
+            from spdpose.train.checkpoint import checkpoint_kind, load_checkpoint_file
             from spdpose.train.grow import grow_checkpoint
             from spdpose.train.grow_segmenter import grow_segmenter_checkpoint
 
@@ -273,11 +273,10 @@ def register(app: typer.Typer) -> None:
             if output.resolve() == source.resolve():
                 raise InputError(output, "must differ from the source checkpoint")
             try:
-                saved = torch.load(source, weights_only=True)
-            except Exception as err:  # noqa: BLE001 - any unreadable file is the user's input
-                raise InputError(source, f"not a readable training checkpoint "
-                                 f"({type(err).__name__})") from None
-            kind = checkpoint_kind(saved) if isinstance(saved, dict) else None
+                saved = load_checkpoint_file(source)
+            except ValueError as err:
+                raise InputError(source, str(err).removeprefix(f"{source}: ")) from None
+            kind = checkpoint_kind(saved)
             if kind not in ("deformnet", "segmenter"):
                 raise InputError(source, "not a DeformNet or segmenter training checkpoint")
             foreign = (("--decoder", decoder),) if kind == "deformnet" else (
@@ -334,9 +333,8 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.rgbd_segmenter import RgbdInputSpec
-            from spdpose.train.checkpoint import stop_summary
+            from spdpose.train.checkpoint import read_checkpoint, stop_summary
             from spdpose.train.segmenter import (
-                SEG_CONFIG,
                 SegSettings,
                 build_frames,
                 checkpoint_segnet,
@@ -354,9 +352,10 @@ def register(app: typer.Typer) -> None:
             # The network is the checkpoint's (a widened one: `spdpose train grow`), else the
             # bundled widths.
             try:
-                cfg, grown_from = checkpoint_segnet(ckpt) or (SEG_CONFIG, None)
+                saved = read_checkpoint(ckpt, "segmenter")
             except ValueError as err:
                 raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
+            cfg, grown_from = checkpoint_segnet(saved)
             say = _stamped_log(console, log)
 
             spec = RgbdInputSpec()
@@ -371,7 +370,7 @@ def register(app: typer.Typer) -> None:
                 net, state = train_segmenter(
                     frames, ckpt, spec, settings=settings, cfg=cfg, threads=threads,
                     precision=precision, log=say,
-                    max_seconds=None if max_minutes is None else max_minutes * 60.0)
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0, saved=saved)
             say(stop_summary(state, "frames seen"))
             training = {**state, "frames": len(frames.rgb), "class_balance": class_balance,
                         "network": cfg.to_dict()}
@@ -417,7 +416,7 @@ def register(app: typer.Typer) -> None:
             require_torch()
             from spdpose.categories import CATEGORIES
             from spdpose.instance_classifier import ClassifierSpec
-            from spdpose.train.checkpoint import stop_summary
+            from spdpose.train.checkpoint import read_checkpoint, stop_summary
             from spdpose.train.classifier import (
                 ClassifierSettings,
                 accuracy,
@@ -434,6 +433,11 @@ def register(app: typer.Typer) -> None:
                 from spdpose.rgbd_segmenter import check_attachable
 
                 check_attachable(attach_to, output)  # refused before training
+            ckpt = checkpoint or output.with_suffix(".pt")
+            try:
+                saved = read_checkpoint(ckpt, "classifier")
+            except ValueError as err:
+                raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
             say = _stamped_log(console, log)
             spec = ClassifierSpec()
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
@@ -442,12 +446,11 @@ def register(app: typer.Typer) -> None:
             say(f"{len(instances)} training instances from {len(data)} folder(s); "
                 f"precision {precision}")
             settings = ClassifierSettings(steps=steps, batch=batch, lr=lr, seed=seed)
-            ckpt = checkpoint or output.with_suffix(".pt")
             with _interruptible(console, ckpt):
                 net, state = train_classifier(
                     instances, ckpt, spec, settings=settings, threads=threads,
                     precision=precision, log=say,
-                    max_seconds=None if max_minutes is None else max_minutes * 60.0)
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0, saved=saved)
             say(stop_summary(state, "instances seen"))
             training = {**state, "instances": len(instances)}
             if valid is not None:

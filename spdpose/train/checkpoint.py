@@ -29,16 +29,20 @@ class Checkpoint:
             ``saved``, for the trainer to read back if it wants.
         check: called with the loaded file before anything is restored; raises when the file
             belongs to another network (e.g. another configuration).
+        saved: the file as the caller loaded it already (:func:`read_checkpoint`, to learn its
+            network's configuration first), so that it is not read twice.
     """
 
     def __init__(self, path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer,
-                 extra: dict, *, check: Callable[[dict], None] | None = None):
+                 extra: dict, *, check: Callable[[dict], None] | None = None,
+                 saved: dict | None = None):
         self.path, self.net, self.opt, self.extra = path, net, opt, extra
         self.state: dict = {"step": 0, "samples": 0, "seconds": 0.0, "precision_steps": {}}
         #: The resumed file's entries other than model, optimiser and state ({} for a new run).
         self.saved: dict = {}
         if path.is_file():
-            saved = torch.load(path, weights_only=True)
+            if saved is None:
+                saved = torch.load(path, weights_only=True)
             if check is not None:
                 check(saved)
             net.load_state_dict(saved["model"])
@@ -83,6 +87,42 @@ def checkpoint_kind(saved: dict) -> str | None:
             return "classifier"
         return None
     return "deformnet" if isinstance(saved.get("config"), dict) else None
+
+
+_KIND_NAMES = {"deformnet": "DeformNet", "segmenter": "segmenter", "classifier": "classifier"}
+
+
+def load_checkpoint_file(path: Path) -> dict:
+    """A training checkpoint file loaded with ``weights_only=True`` (no arbitrary objects).
+
+    Raises:
+        ValueError: the file cannot be read as one (not a torch file, truncated, or not a
+            dict of entries).
+    """
+    try:
+        saved = torch.load(path, weights_only=True)
+    except Exception as err:  # noqa: BLE001 - whatever torch raises, the file is unusable
+        raise ValueError(f"{path}: not a readable training checkpoint "
+                         f"({type(err).__name__})") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"{path}: not a readable training checkpoint (holds a "
+                         f"{type(saved).__name__}, not a dict)")
+    return saved
+
+
+def read_checkpoint(path: Path, kind: str) -> dict | None:
+    """The training checkpoint at ``path`` loaded (tensors and plain containers only), or None
+    when there is no file.
+
+    Raises:
+        ValueError: the file was not written by the ``kind`` trainer (:func:`checkpoint_kind`).
+    """
+    if not path.is_file():
+        return None
+    saved = load_checkpoint_file(path)
+    if checkpoint_kind(saved) != kind:
+        raise ValueError(f"{path}: not a {_KIND_NAMES[kind]} training checkpoint")
+    return saved
 
 
 def precision_split(step: int, counts: dict[str, int]) -> str:

@@ -134,10 +134,12 @@ def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
 def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, *,
                      settings: ClassifierSettings, threads: int = 0, precision: str = "fp32",
                      max_seconds: float | None = None, save_every_s: float = 300.0,
-                     log=None) -> tuple[InstanceClassifierNet, dict]:
+                     log=None, saved: dict | None = None) -> tuple[InstanceClassifierNet, dict]:
     """Train (or resume) the classifier; returns the network and the run's state.
 
     ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
+    ``saved`` is ``checkpoint`` as the caller loaded it already
+    (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once.
     """
     check_precision(precision)
     if threads:
@@ -145,7 +147,8 @@ def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, 
     torch.manual_seed(settings.seed)
     net = InstanceClassifierNet(len(CATEGORIES))
     opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
-    ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec)})
+    ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec)},
+                      saved=saved)
     state = ckpt.state
     net.train()
     running = [0.0, state["step"]]  # loss sum, step of the last log line

@@ -19,7 +19,7 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from spdpose.train.checkpoint import Checkpoint, checkpoint_kind, run_steps
+from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -201,8 +201,8 @@ class TrainState:
 def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                     settings: TrainSettings, cfg: DeformNetConfig = LITE_CONFIG,
                     crop_size: int = LITE_CROP, threads: int = 0, precision: str = "fp32",
-                    save_every_s: float = 300.0, max_seconds: float | None = None, log=None
-                    ) -> tuple[DeformNet, TrainState, TrainSettings]:
+                    save_every_s: float = 300.0, max_seconds: float | None = None, log=None,
+                    saved: dict | None = None) -> tuple[DeformNet, TrainState, TrainSettings]:
     """Train (or resume) until ``settings.steps`` or ``max_seconds`` of this call.
 
     A resumed run keeps the settings saved in its checkpoint except ``steps`` (a larger value
@@ -214,6 +214,8 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         checkpoint: resumed from when it exists; written atomically every ``save_every_s``
             seconds, at the end and on an interrupt.
         precision: ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
+        saved: ``checkpoint`` as the caller loaded it already
+            (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once.
 
     Returns:
         The network, where the run stands, and the settings it ran with.
@@ -234,7 +236,8 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
             raise ValueError(f"{checkpoint}: checkpoint of another network configuration")
 
     ckpt = Checkpoint(checkpoint, net, opt, {"config": cfg.to_dict(), "crop_size": crop_size,
-                                             "settings": asdict(settings)}, check=same_network)
+                                             "settings": asdict(settings)}, check=same_network,
+                      saved=saved)
     if "settings" in ckpt.saved:
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
         ckpt.extra["settings"] = asdict(settings)
@@ -274,15 +277,13 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
     return net, TrainState(**state), settings
 
 
-def checkpoint_network(path: Path) -> tuple[DeformNetConfig, dict | None] | None:
-    """The network configuration a DeformNet checkpoint holds, and what it was grown from
-    (:mod:`spdpose.train.grow`; None if it was not); None when there is no file.
+def checkpoint_network(saved: dict | None) -> tuple[DeformNetConfig, dict | None]:
+    """The network configuration of a loaded DeformNet checkpoint (the light one for None, a
+    run not started yet), and what it was grown from (:mod:`spdpose.train.grow`; None if it was
+    not).
     """
-    if not path.is_file():
-        return None
-    saved = torch.load(path, weights_only=True)
-    if checkpoint_kind(saved) != "deformnet":
-        raise ValueError(f"{path}: not a DeformNet training checkpoint")
+    if saved is None:
+        return LITE_CONFIG, None
     return DeformNetConfig.from_dict(saved["config"]), saved.get("grown_from")
 
 

@@ -33,7 +33,7 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
-from spdpose.train.checkpoint import Checkpoint, checkpoint_kind, run_steps
+from spdpose.train.checkpoint import Checkpoint, run_steps
 from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -78,18 +78,13 @@ def segnet_config(saved: dict) -> SegNetConfig:
     return SegNetConfig.from_dict(saved["config"]) if "config" in saved else SEG_CONFIG
 
 
-def checkpoint_segnet(path: Path) -> tuple[SegNetConfig, dict | None] | None:
-    """The network configuration a segmenter checkpoint holds, and what it was widened from
-    (:mod:`spdpose.train.grow_segmenter`; None if it was not); None when there is no file.
-
-    Raises:
-        ValueError: the file is not a segmenter training checkpoint.
+def checkpoint_segnet(saved: dict | None) -> tuple[SegNetConfig, dict | None]:
+    """The network configuration of a loaded segmenter checkpoint (the bundled widths for None,
+    a run not started yet), and what it was widened from (:mod:`spdpose.train.grow_segmenter`;
+    None if it was not).
     """
-    if not path.is_file():
-        return None
-    saved = torch.load(path, weights_only=True)
-    if checkpoint_kind(saved) != "segmenter":
-        raise ValueError(f"{path}: not a segmenter training checkpoint")
+    if saved is None:
+        return SEG_CONFIG, None
     return segnet_config(saved), saved.get("grown_from")
 
 
@@ -315,12 +310,15 @@ def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings:
 def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                     settings: SegSettings, cfg: SegNetConfig = SEG_CONFIG, threads: int = 0,
                     precision: str = "fp32", max_seconds: float | None = None,
-                    save_every_s: float = 300.0, log=None) -> tuple[RgbdSegNet, dict]:
+                    save_every_s: float = 300.0, log=None, saved: dict | None = None
+                    ) -> tuple[RgbdSegNet, dict]:
     """Train (or resume) the segmenter; returns the network and the run's state.
 
     ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
     ``cfg`` must be the checkpoint's own (:func:`checkpoint_segnet`; a widened one comes from
     ``spdpose train grow``). A checkpoint's ``grown_from`` is kept in every later save.
+    ``saved`` is ``checkpoint`` as the caller loaded it already
+    (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once.
 
     Raises:
         ValueError: the checkpoint holds a network of another configuration.
@@ -337,7 +335,8 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
             raise ValueError(f"{checkpoint}: checkpoint of another network configuration")
 
     ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec),
-                                             "config": cfg.to_dict()}, check=same_network)
+                                             "config": cfg.to_dict()}, check=same_network,
+                      saved=saved)
     if "grown_from" in ckpt.saved:
         ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
     state = ckpt.state
