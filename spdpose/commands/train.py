@@ -46,6 +46,19 @@ _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
 
+def _read_checkpoint(path: Path, kind: str) -> dict | None:
+    """The checkpoint a trainer resumes from (None: a new run), or a one-line error for a file
+    that another trainer wrote or that cannot be read.
+    """
+    from spdpose.errors import InputError
+    from spdpose.train.checkpoint import read_checkpoint
+
+    try:
+        return read_checkpoint(path, kind)
+    except ValueError as err:
+        raise InputError(path, str(err).removeprefix(f"{path}: ")) from None
+
+
 def _check_precision_and_threads(precision: str, threads: int) -> None:
     from spdpose.errors import InputError
     from spdpose.train.precision import precision_problem
@@ -160,7 +173,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.categories import CATEGORIES
-            from spdpose.train.checkpoint import read_checkpoint, stop_summary
+            from spdpose.train.checkpoint import stop_summary
             from spdpose.train.deformnet_data import build_instances
             from spdpose.train.deformnet_train import (
                 LITE_CONFIG,
@@ -181,10 +194,7 @@ def register(app: typer.Typer) -> None:
             ckpt = checkpoint or output.with_suffix(".pt")
             # The network is the checkpoint's (a grown one: `spdpose train grow`), else the
             # light configuration.
-            try:
-                saved = read_checkpoint(ckpt, "deformnet")
-            except ValueError as err:
-                raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
+            saved = _read_checkpoint(ckpt, "deformnet")
             cfg, grown_from = checkpoint_network(saved)
             say = _stamped_log(console, log)
 
@@ -333,7 +343,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.rgbd_segmenter import RgbdInputSpec
-            from spdpose.train.checkpoint import read_checkpoint, stop_summary
+            from spdpose.train.checkpoint import stop_summary
             from spdpose.train.segmenter import (
                 SegSettings,
                 build_frames,
@@ -351,10 +361,7 @@ def register(app: typer.Typer) -> None:
             ckpt = checkpoint or output.with_suffix(".pt")
             # The network is the checkpoint's (a widened one: `spdpose train grow`), else the
             # bundled widths.
-            try:
-                saved = read_checkpoint(ckpt, "segmenter")
-            except ValueError as err:
-                raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
+            saved = _read_checkpoint(ckpt, "segmenter")
             cfg, grown_from = checkpoint_segnet(saved)
             say = _stamped_log(console, log)
 
@@ -416,7 +423,7 @@ def register(app: typer.Typer) -> None:
             require_torch()
             from spdpose.categories import CATEGORIES
             from spdpose.instance_classifier import ClassifierSpec
-            from spdpose.train.checkpoint import read_checkpoint, stop_summary
+            from spdpose.train.checkpoint import stop_summary
             from spdpose.train.classifier import (
                 ClassifierSettings,
                 accuracy,
@@ -434,10 +441,7 @@ def register(app: typer.Typer) -> None:
 
                 check_attachable(attach_to, output)  # refused before training
             ckpt = checkpoint or output.with_suffix(".pt")
-            try:
-                saved = read_checkpoint(ckpt, "classifier")
-            except ValueError as err:
-                raise InputError(ckpt, str(err).removeprefix(f"{ckpt}: ")) from None
+            saved = _read_checkpoint(ckpt, "classifier")
             say = _stamped_log(console, log)
             spec = ClassifierSpec()
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",

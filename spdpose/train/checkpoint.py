@@ -89,6 +89,22 @@ def checkpoint_kind(saved: dict) -> str | None:
     return "deformnet" if isinstance(saved.get("config"), dict) else None
 
 
+def write_grown(saved: dict, output: Path, *, model: dict, optimizer: dict, config: dict,
+                old_config: dict, seed: int) -> None:
+    """Write a grown network's checkpoint (``spdpose train grow``) atomically: ``saved``'s run
+    (step, samples, seconds, settings) with the new ``model``, ``optimizer`` and ``config``,
+    and ``grown_from`` (the old configuration, the step and the seed), which the trainers keep
+    in every later save.
+    """
+    grown = {**saved, "model": model, "optimizer": optimizer, "config": config,
+             "grown_from": {"config": old_config, "step": int(saved["state"]["step"]),
+                            "seed": seed}}
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(output.name + ".part")
+    torch.save(grown, tmp)
+    tmp.replace(output)
+
+
 _KIND_NAMES = {"deformnet": "DeformNet", "segmenter": "segmenter", "classifier": "classifier"}
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from spdpose.train.checkpoint import checkpoint_kind
+from spdpose.train.checkpoint import checkpoint_kind, write_grown
 from spdpose.train.network import BACKBONE_PLAN, DeformNet, DeformNetConfig, has_projection
 
 _UP_1 = "psp.up_1.conv.0.weight"
@@ -83,6 +83,15 @@ def _embed(old: torch.Tensor, new: torch.Tensor, key: str, old_cfg: DeformNetCon
     return out
 
 
+def fresh_state(build, seed: int) -> dict[str, torch.Tensor]:
+    """The state dict of ``build()``, a network initialised under ``seed``; the caller's random
+    state stays as it was.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return build().state_dict()
+
+
 def grow_state(state: dict[str, torch.Tensor], old_cfg: DeformNetConfig,
                new_cfg: DeformNetConfig, *, seed: int = 0) -> dict[str, torch.Tensor]:
     """The grown network's state dict (:class:`DeformNet` parameter names).
@@ -91,9 +100,7 @@ def grow_state(state: dict[str, torch.Tensor], old_cfg: DeformNetConfig,
         state: the old network's state dict.
         seed: seed of the new channels' and blocks' initialisation.
     """
-    with torch.random.fork_rng(devices=[]):  # the caller's random state stays as it was
-        torch.manual_seed(seed)
-        fresh = DeformNet(new_cfg, select_rows=True).state_dict()
+    fresh = fresh_state(lambda: DeformNet(new_cfg, select_rows=True), seed)
     out = {}
     for key, value in fresh.items():
         if key not in state:  # a new residual block: identity while its conv2 is zero
@@ -158,13 +165,8 @@ def grow_checkpoint(source: Path, output: Path, *, stem: int | None = None,
     old_names = [name for name, _ in old_net.named_parameters()]
     new_net = DeformNet(new_cfg, select_rows=True)
     new_net.load_state_dict(grow_state(saved["model"], old_cfg, new_cfg, seed=seed))
-    grown = {**saved, "model": new_net.state_dict(), "config": new_cfg.to_dict(),
-             "optimizer": _grow_optimizer(saved["optimizer"], old_names, new_net, old_cfg,
+    write_grown(saved, output, model=new_net.state_dict(),
+                optimizer=_grow_optimizer(saved["optimizer"], old_names, new_net, old_cfg,
                                           new_cfg),
-             "grown_from": {"config": old_cfg.to_dict(), "step": int(saved["state"]["step"]),
-                            "seed": seed}}
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(output.name + ".part")
-    torch.save(grown, tmp)
-    tmp.replace(output)
+                config=new_cfg.to_dict(), old_config=old_cfg.to_dict(), seed=seed)
     return old_cfg, new_cfg

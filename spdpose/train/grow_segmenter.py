@@ -23,7 +23,8 @@ from pathlib import Path
 import torch
 
 from spdpose.categories import CATEGORIES
-from spdpose.train.checkpoint import checkpoint_kind
+from spdpose.train.checkpoint import checkpoint_kind, write_grown
+from spdpose.train.grow import fresh_state
 from spdpose.train.segmenter import RgbdSegNet, SegNetConfig, segnet_config
 
 
@@ -89,9 +90,7 @@ def grow_segnet_state(state: dict[str, torch.Tensor], old_cfg: SegNetConfig,
         state: the old network's state dict.
         seed: seed of the new channels' initialisation.
     """
-    with torch.random.fork_rng(devices=[]):  # the caller's random state stays as it was
-        torch.manual_seed(seed)
-        fresh = RgbdSegNet(len(CATEGORIES), new_cfg).state_dict()
+    fresh = fresh_state(lambda: RgbdSegNet(len(CATEGORIES), new_cfg), seed)
     return {key: state[key].clone() if state[key].shape == value.shape
             else _embed(state[key], value, key, old_cfg, new_cfg, fill_new=True)
             for key, value in fresh.items()}
@@ -144,12 +143,7 @@ def grow_segmenter_checkpoint(source: Path, output: Path, *,
     new_cfg = grown_segnet_config(old_cfg, widths=widths, decoder=decoder)
     net = RgbdSegNet(len(CATEGORIES), new_cfg)
     net.load_state_dict(grow_segnet_state(saved["model"], old_cfg, new_cfg, seed=seed))
-    grown = {**saved, "model": net.state_dict(), "config": new_cfg.to_dict(),
-             "optimizer": _grow_optimizer(saved["optimizer"], net, old_cfg, new_cfg),
-             "grown_from": {"config": old_cfg.to_dict(), "step": int(saved["state"]["step"]),
-                            "seed": seed}}
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(output.name + ".part")
-    torch.save(grown, tmp)
-    tmp.replace(output)
+    write_grown(saved, output, model=net.state_dict(),
+                optimizer=_grow_optimizer(saved["optimizer"], net, old_cfg, new_cfg),
+                config=new_cfg.to_dict(), old_config=old_cfg.to_dict(), seed=seed)
     return old_cfg, new_cfg
