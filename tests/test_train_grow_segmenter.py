@@ -211,6 +211,15 @@ def test_grow_command_refuses_a_classifier_checkpoint_and_a_corrupt_file(tmp_pat
     bad.write_bytes(b"not a zip file at all")
     res = run_cli("train", "grow", bad, "-o", tmp_path / "new.pt", "--widths", "32,64,64,96")
     assert res.exit_code == 2 and "not a readable training checkpoint" in res.stderr
+    # a pickle that would run a command: refused by the weights-only loader, and torch's advice
+    # to retry with weights_only=False is not passed on
+    evil = tmp_path / "evil.pt"
+    evil.write_bytes(b'cos\nsystem\n(S"echo pwned"\ntR.')
+    res = run_cli("train", "grow", evil, "-o", tmp_path / "new.pt", "--widths", "32,64,64,96")
+    assert res.exit_code == 2
+    assert ("evil.pt: not a readable training checkpoint (refused by the weights-only loader: "
+            "Trying to load unsupported GLOBAL os.system") in " ".join(res.stderr.split())
+    assert "False" not in res.stderr and "trusted source" not in res.stderr
 
 
 def test_segnet_config_roundtrip():

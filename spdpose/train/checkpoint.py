@@ -8,6 +8,7 @@ one would have.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -115,11 +116,15 @@ def load_checkpoint_file(path: Path) -> dict:
         ValueError: the file cannot be read as one (not a torch file, truncated, or not a
             dict of entries).
     """
+    from spdpose.train.export import load_failure
+
     try:
-        saved = torch.load(path, weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # (pickle-protocol warnings; the error says more)
+            saved = torch.load(path, weights_only=True)
     except Exception as err:  # noqa: BLE001 - whatever torch raises, the file is unusable
         raise ValueError(f"{path}: not a readable training checkpoint "
-                         f"({type(err).__name__})") from None
+                         f"({load_failure(err)})") from None
     if not isinstance(saved, dict):
         raise ValueError(f"{path}: not a readable training checkpoint (holds a "
                          f"{type(saved).__name__}, not a dict)")

@@ -40,7 +40,7 @@ class ExportReport:
     n_params: int
 
 
-def _load_failure(err: Exception) -> str:
+def load_failure(err: Exception) -> str:
     """The reason in torch.load's error, without its advice to retry with ``weights_only=False``
     (which would run whatever code the file holds): the weights-only unpickler's own finding
     ("Unsupported operand 149", "Unsupported global: GLOBAL os.system"), else the first sentence.
@@ -49,6 +49,11 @@ def _load_failure(err: Exception) -> str:
     if "WeightsUnpickler error:" in text:
         detail = text.split("WeightsUnpickler error:", 1)[1].strip().splitlines()
         found = detail[0].strip() if detail and detail[0].strip() else "unsupported content"
+        return f"refused by the weights-only loader: {found}"[:200]
+    if text.startswith("Weights only load failed"):  # other torch versions: the finding is a
+        paragraphs = [p.strip() for p in text.split("\n\n")[1:] if p.strip()]  # later paragraph
+        found = next((p.splitlines()[0] for p in paragraphs
+                      if "nsupported" in p or "blocked" in p), "unsupported content")
         return f"refused by the weights-only loader: {found}"[:200]
     if not text:
         return type(err).__name__
@@ -73,7 +78,7 @@ def load_state_dict(path: str | Path) -> tuple[dict, dict]:
             warnings.simplefilter("ignore")
             obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for a bad or unsafe file
-        raise InputError(path, f"not a loadable weights-only checkpoint ({_load_failure(err)})"
+        raise InputError(path, f"not a loadable weights-only checkpoint ({load_failure(err)})"
                          ) from None
     if not isinstance(obj, dict):
         raise InputError(path, f"checkpoint holds a {type(obj).__name__}, not a state_dict")
