@@ -46,17 +46,27 @@ _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
 
+@contextlib.contextmanager
+def _about(path: Path) -> Iterator[None]:
+    """A ``ValueError("<path>: problem")`` from the training library, as the one-line error
+    about ``path``.
+    """
+    from spdpose.errors import InputError
+
+    try:
+        yield
+    except ValueError as err:
+        raise InputError(path, str(err).removeprefix(f"{path}: ")) from None
+
+
 def _read_checkpoint(path: Path, kind: str) -> dict | None:
     """The checkpoint a trainer resumes from (None: a new run), or a one-line error for a file
     that another trainer wrote or that cannot be read.
     """
-    from spdpose.errors import InputError
     from spdpose.train.checkpoint import read_checkpoint
 
-    try:
+    with _about(path):
         return read_checkpoint(path, kind)
-    except ValueError as err:
-        raise InputError(path, str(err).removeprefix(f"{path}: ")) from None
 
 
 def _check_precision_and_threads(precision: str, threads: int) -> None:
@@ -282,10 +292,8 @@ def register(app: typer.Typer) -> None:
                     raise InputError(name, f"must be positive, got {value}")
             if output.resolve() == source.resolve():
                 raise InputError(output, "must differ from the source checkpoint")
-            try:
+            with _about(source):
                 saved = load_checkpoint_file(source)
-            except ValueError as err:
-                raise InputError(source, str(err).removeprefix(f"{source}: ")) from None
             kind = checkpoint_kind(saved)
             if kind not in ("deformnet", "segmenter"):
                 raise InputError(source, "not a DeformNet or segmenter training checkpoint")
@@ -295,7 +303,7 @@ def register(app: typer.Typer) -> None:
                 if value is not None:
                     raise InputError(name, f"does not apply to a {kind} checkpoint")
             width_values, block_values = four("--widths", widths), four("--blocks", blocks)
-            try:
+            with _about(source):
                 if kind == "deformnet":
                     old, new = grow_checkpoint(source, output, stem=stem, widths=width_values,
                                                blocks=block_values, seed=seed, saved=saved)
@@ -307,8 +315,6 @@ def register(app: typer.Typer) -> None:
                                                          decoder=decoder, seed=seed, saved=saved)
                     change = (f"segmenter widths {joined(old.widths)} -> {joined(new.widths)}, "
                               f"decoder {old.decoder} -> {new.decoder}")
-            except ValueError as err:
-                raise InputError(source, str(err).removeprefix(f"{source}: ")) from None
             console.print(f"wrote {output}: {change}", markup=False)
 
     @train.command("segmenter")

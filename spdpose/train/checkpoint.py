@@ -43,7 +43,7 @@ class Checkpoint:
         self.saved: dict = {}
         if path.is_file():
             if saved is None:
-                saved = torch.load(path, weights_only=True)
+                saved = load_checkpoint_file(path)
             if check is not None:
                 check(saved)
             net.load_state_dict(saved["model"])
@@ -141,9 +141,16 @@ def read_checkpoint(path: Path, kind: str) -> dict | None:
     if not path.is_file():
         return None
     saved = load_checkpoint_file(path)
+    require_kind(saved, kind, path)
+    return saved
+
+
+def require_kind(saved: dict, kind: str, path: Path) -> None:
+    """Raise ``ValueError("<path>: not a <kind> training checkpoint")`` unless the ``kind``
+    trainer wrote ``saved`` (:func:`checkpoint_kind`).
+    """
     if checkpoint_kind(saved) != kind:
         raise ValueError(f"{path}: not a {_KIND_NAMES[kind]} training checkpoint")
-    return saved
 
 
 def precision_split(step: int, counts: dict[str, int]) -> str:

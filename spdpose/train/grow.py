@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from spdpose.train.checkpoint import checkpoint_kind, write_grown
+from spdpose.train.checkpoint import load_checkpoint_file, require_kind, write_grown
 from spdpose.train.network import BACKBONE_PLAN, DeformNet, DeformNetConfig, has_projection
 
 _UP_1 = "psp.up_1.conv.0.weight"
@@ -146,19 +146,19 @@ def grow_checkpoint(source: Path, output: Path, *, stem: int | None = None,
     same step count, samples, training seconds and settings, with the grown configuration.
 
     Args:
-        saved: ``source`` as loaded already (``torch.load(source, weights_only=True)``), if the
-            caller has it.
+        saved: ``source`` as loaded already (:func:`spdpose.train.checkpoint.load_checkpoint_file`),
+            if the caller has it.
 
     Returns:
         The old and the new configuration.
 
     Raises:
-        ValueError: ``source`` is not a DeformNet training checkpoint, or the sizes do not grow.
+        ValueError: ``source`` cannot be read or is not a DeformNet training checkpoint, or the
+            sizes do not grow.
     """
     if saved is None:
-        saved = torch.load(source, weights_only=True)
-    if checkpoint_kind(saved) != "deformnet":
-        raise ValueError(f"{source}: not a DeformNet training checkpoint")
+        saved = load_checkpoint_file(source)
+    require_kind(saved, "deformnet", source)
     old_cfg = DeformNetConfig.from_dict(saved["config"])
     new_cfg = grown_config(old_cfg, stem=stem, widths=widths, blocks=blocks)
     old_net = DeformNet(old_cfg, select_rows=True)

@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from spdpose.categories import CATEGORIES
-from spdpose.train.checkpoint import checkpoint_kind, write_grown
+from spdpose.train.checkpoint import load_checkpoint_file, require_kind, write_grown
 from spdpose.train.grow import fresh_state
 from spdpose.train.segmenter import RgbdSegNet, SegNetConfig, segnet_config
 
@@ -126,19 +126,19 @@ def grow_segmenter_checkpoint(source: Path, output: Path, *,
     and ``grown_from`` (the old configuration, the step and the seed).
 
     Args:
-        saved: ``source`` as loaded already (``torch.load(source, weights_only=True)``), if the
-            caller has it.
+        saved: ``source`` as loaded already (:func:`spdpose.train.checkpoint.load_checkpoint_file`),
+            if the caller has it.
 
     Returns:
         The old and the new configuration.
 
     Raises:
-        ValueError: ``source`` is not a segmenter training checkpoint, or nothing widens.
+        ValueError: ``source`` cannot be read or is not a segmenter training checkpoint, or
+            nothing widens.
     """
     if saved is None:
-        saved = torch.load(source, weights_only=True)
-    if checkpoint_kind(saved) != "segmenter":
-        raise ValueError(f"{source}: not a segmenter training checkpoint")
+        saved = load_checkpoint_file(source)
+    require_kind(saved, "segmenter", source)
     old_cfg = segnet_config(saved)
     new_cfg = grown_segnet_config(old_cfg, widths=widths, decoder=decoder)
     net = RgbdSegNet(len(CATEGORIES), new_cfg)
