@@ -269,6 +269,11 @@ class _ProcessPool:
     ahead. A worker that dies is replaced: the frame it was running is tried once more on
     another worker (then recorded as failed, ``WorkerDied``) and the frames queued behind it are
     sent elsewhere. Separate pipes mean a killed worker cannot leave a shared lock taken.
+
+    A worker that dies while loading the model ends the batch, unless another worker has loaded
+    it already: then the model is not the cause (a kill, the out-of-memory killer), and the
+    worker is replaced, at most ``workers`` times in a batch so that a repeating cause still
+    ends it.
     """
 
     def __init__(self, config: WorkConfig, workers: int, run: BatchRun):
@@ -282,6 +287,8 @@ class _ProcessPool:
         self.retry: deque[FrameTask] = deque()
         self.crashes: dict[int, int] = {}
         self.next_id = 0
+        self.loaded = False  # some worker has loaded the model
+        self.load_deaths = 0  # workers replaced after dying while loading
 
     def start_worker(self) -> None:
         wid = self.next_id
@@ -303,7 +310,7 @@ class _ProcessPool:
             self._lost(worker)
             return
         if kind == procpool.MSG_READY:
-            worker.ready = True
+            worker.ready = self.loaded = True
         elif kind == procpool.MSG_FATAL:
             raise InputError(None, f"a worker could not start: {payload}")
         elif kind == procpool.MSG_DONE:
@@ -319,8 +326,14 @@ class _ProcessPool:
         worker.tasks.close()
         worker.results.close()
         if not worker.ready:
-            raise InputError(None, f"a worker process {_exit_description(worker.proc.exitcode)} "
-                             "while loading the model")
+            if not self.loaded or self.load_deaths >= self.size:
+                raise InputError(None, f"a worker process {_exit_description(worker.proc.exitcode)} "
+                                 "while loading the model")
+            # none of the frames sent ahead to it has run: they go on unchanged
+            self.load_deaths += 1
+            self.retry.extendleft(reversed(worker.inflight))
+            self.start_worker()
+            return
         if not worker.inflight:
             self.start_worker()
             return

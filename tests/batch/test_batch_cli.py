@@ -4,6 +4,7 @@ stdin and stdout."""
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -235,10 +236,7 @@ def test_a_worker_that_dies_is_replaced_and_its_frame_retried(frames, tiny_model
             if results.is_file() and results.read_bytes().count(b"\n") >= 4:
                 break
             time.sleep(0.005)
-        # workers are the forkserver's children, or with spawn the batch's own spawn_main ones
-        kids = _children(proc.pid)
-        workers = [g for k in kids for g in _children(k)] + [
-            k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        workers = _workers(proc.pid)
         assert workers and proc.poll() is None, "the batch finished before a worker was killed"
         os.kill(workers[-1], 9)
         _, stderr = proc.communicate(timeout=60)
@@ -250,6 +248,87 @@ def test_a_worker_that_dies_is_replaced_and_its_frame_retried(frames, tiny_model
     assert (out / "errors.jsonl").read_text() == ""
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
+
+
+def _workers(pid: int) -> list[int]:
+    """The batch's worker processes: the forkserver's children, or spawn_main children."""
+    kids = _children(pid)
+    return [g for k in kids for g in _children(k)] + [
+        k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+
+
+def _loaded(pid: int) -> bool:
+    return "onnxruntime" in Path(f"/proc/{pid}/maps").read_text()
+
+
+def _stopped_while_loading(proc: subprocess.Popen, count: int) -> list[int]:
+    """Wait for the batch's first ``count`` workers and stop each with SIGSTOP as it appears,
+    before it has loaded onnxruntime; skips where the machine was too slow to catch them."""
+    deadline = time.monotonic() + 30
+    stopped: list[int] = []
+    while len(stopped) < count and time.monotonic() < deadline and proc.poll() is None:
+        for pid in _workers(proc.pid):
+            if pid not in stopped:
+                os.kill(pid, signal.SIGSTOP)
+                stopped.append(pid)
+        time.sleep(0.001)
+    assert len(stopped) == count, "the batch's workers did not start"
+    if any(_loaded(pid) for pid in stopped):
+        pytest.skip("a worker loaded onnxruntime before it could be stopped")
+    return stopped
+
+
+def test_a_worker_that_dies_while_loading_is_replaced_once_another_has_loaded(frames, tiny_model,
+                                                                             tmp_path):
+    """Found in stop 25: the test above failed about once in 30 runs on a busy machine. One
+    worker had done 4 frames while the other was still loading, the test killed the loading
+    one, and the batch ended ("while loading the model") although the model loads fine."""
+    n = 12
+    folder = frames(tmp_path / "in", n)
+    out = tmp_path / "out"
+    cmd = [*SPDPOSE, "batch", str(folder), "-o", str(out), "-m", str(tiny_model), "-j", "2", "-q"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        (held,) = _stopped_while_loading(proc, 1)
+        while not _workers(proc.pid)[1:]:  # the second worker, left to load
+            time.sleep(0.001)
+        results = out / "results.jsonl"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if results.is_file() and results.read_bytes().count(b"\n") >= 2:
+                break
+            time.sleep(0.005)
+        assert proc.poll() is None and not _loaded(held)
+        os.kill(held, signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, 9)
+    assert proc.returncode == 0, stderr
+    done = sorted(Path(d["inputs"]["rgb"]).name for d in lines(results))
+    assert done == [f"{i:04d}_color.png" for i in range(n)]
+    assert (out / "errors.jsonl").read_text() == ""
+
+
+def test_a_worker_that_dies_while_loading_before_any_has_loaded_ends_the_batch(frames, tiny_model,
+                                                                              tmp_path):
+    folder = frames(tmp_path / "in", 4)
+    out = tmp_path / "out"
+    cmd = [*SPDPOSE, "batch", str(folder), "-o", str(out), "-m", str(tiny_model), "-j", "2", "-q"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        first, second = _stopped_while_loading(proc, 2)
+        os.kill(first, signal.SIGKILL)
+        # the batch sees the death within milliseconds; the second needs far longer to load
+        os.kill(second, signal.SIGCONT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, 9)
+    assert proc.returncode == 2
+    assert stderr.strip().splitlines()[-1] == (
+        "error: a worker process was killed by SIGKILL while loading the model")
+    assert (out / "results.jsonl").read_text() == ""
 
 
 def test_a_list_line_with_a_nul_byte_is_an_input_error_and_the_rest_runs(frames, tiny_model,
