@@ -175,6 +175,24 @@ def test_bf16_classifier_loss_follows_float32_and_a_bf16_run_exports(scenes, tra
         assert not (tmp_path / "bad.onnx").exists() and not (tmp_path / "bad.pt").exists()
 
 
+def test_a_resumed_classifier_run_trains_with_this_commands_settings_and_says_so(scenes, trained,
+                                                                                 tmp_path):
+    import shutil
+
+    import torch
+
+    ckpt = tmp_path / "cls.pt"
+    shutil.copy(trained.with_suffix(".pt"), ckpt)  # the fixture's own file stays as it is
+    res = run_cli("train", "classifier", scenes, "-o", tmp_path / "cls.onnx", "--checkpoint", ckpt,
+                  "--steps", "4", "--batch", "2", "--cache", trained.parent / "cache",
+                  "--workers", "1", "--log", tmp_path / "log")
+    assert res.exit_code == 0, res.stderr
+    assert ("resuming with this command's settings, not the checkpoint's (batch 4 -> 2)"
+            in (tmp_path / "log").read_text())
+    saved = torch.load(ckpt, weights_only=True)
+    assert saved["state"]["step"] == 4 and saved["settings"]["batch"] == 2
+
+
 def test_trained_file_matches_its_checkpoint_and_contract(scenes, trained):
     import torch
 

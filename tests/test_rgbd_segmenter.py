@@ -177,6 +177,24 @@ def test_bf16_segmenter_losses_follow_float32_and_a_bf16_run_exports(two_scenes,
     assert not (tmp_path / "bad.onnx").exists() and not (tmp_path / "bad.pt").exists()
 
 
+def test_a_resumed_segmenter_run_trains_with_this_commands_settings_and_says_so(two_scenes,
+                                                                                tmp_path):
+    torch = pytest.importorskip("torch")
+    args = ("train", "segmenter", two_scenes, "-o", tmp_path / "seg.onnx", "--batch", "2",
+            "--cache", tmp_path / "c")
+    res = run_cli(*args, "--steps", "1", "--class-balance", "0.25")
+    assert res.exit_code == 0, res.stderr
+    assert "resuming" not in res.stderr
+    res = run_cli(*args, "--steps", "2", "--class-balance", "0.5", "--lr", "0.001",
+                  "--log", tmp_path / "log")
+    assert res.exit_code == 0, res.stderr
+    assert ("resuming with this command's settings, not the checkpoint's "
+            "(lr 0.002 -> 0.001, class_balance 0.25 -> 0.5)") in (tmp_path / "log").read_text()
+    saved = torch.load(tmp_path / "seg.pt", weights_only=True)
+    assert saved["state"]["step"] == 2
+    assert saved["settings"]["class_balance"] == 0.5 and saved["settings"]["lr"] == 0.001
+
+
 def test_class_weights_against_hand_computed_frequencies():
     pytest.importorskip("torch")
     from spdpose.train.segmenter import class_weights

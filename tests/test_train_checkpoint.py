@@ -91,3 +91,12 @@ def test_a_file_from_before_the_precision_count_resumes_with_its_steps_unrecorde
     assert seen == [3] and ckpt.state["precision_steps"] == {"bf16": 1}
     assert precision_split(4, ckpt.state["precision_steps"]) == "bf16 1, 3 unrecorded"
     assert precision_split(0, {}) == "no steps"
+
+
+def test_settings_changes_names_each_setting_this_call_changes():
+    from spdpose.train.checkpoint import settings_changes
+
+    saved = {"steps": 10, "lr": 0.001, "crop": [144, 192], "batch": 8}
+    assert settings_changes(saved, {"steps": 20, "lr": 0.001, "crop": (144, 192), "batch": 8}) == ""
+    assert settings_changes(saved, {"steps": 20, "lr": 0.0005, "crop": (96, 96), "batch": 8,
+                                    "new": 1}) == "lr 0.001 -> 0.0005, crop [144, 192] -> [96, 96]"

@@ -208,9 +208,13 @@ def test_resumed_training_equals_an_uninterrupted_run_and_keeps_its_settings(tin
     assert (state.step, state.samples) == (3, 6)
     train_deformnet(data, priors, tmp_path / "b.pt", settings=replace(base, steps=2))
     # The resumed run keeps the checkpoint's settings but the steps (not this call's 32 points).
+    logged = []
     resumed, state, used = train_deformnet(data, priors, tmp_path / "b.pt",
-                                           settings=replace(base, train_points=32))
+                                           settings=replace(base, train_points=32),
+                                           log=logged.append)
     assert (state.step, state.samples) == (3, 6) and used == base
+    assert logged[0] == "resuming with the checkpoint's settings, not this command's " \
+        "(train_points 64 -> 32)"
     a, b = straight.state_dict(), resumed.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     saved = torch.load(tmp_path / "b.pt", weights_only=True)

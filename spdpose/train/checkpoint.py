@@ -153,6 +153,18 @@ def require_kind(saved: dict, kind: str, path: Path) -> None:
         raise ValueError(f"{path}: not a {_KIND_NAMES[kind]} training checkpoint")
 
 
+def settings_changes(saved: dict, given: dict, *, ignore: tuple[str, ...] = ("steps",)) -> str:
+    """``"lr 0.001 -> 0.0005, batch 16 -> 8"``: each setting of ``given`` (this call's) that
+    differs from ``saved`` (the checkpoint's), as ``name saved -> given``; ``""`` when none does.
+    ``steps`` is left out: a larger value is how a run is continued.
+    """
+    def plain(v):  # a tuple setting may come back from the file as a list
+        return list(v) if isinstance(v, tuple | list) else v
+
+    return ", ".join(f"{k} {plain(saved[k])} -> {plain(v)}" for k, v in given.items()
+                     if k not in ignore and k in saved and plain(saved[k]) != plain(v))
+
+
 def precision_split(step: int, counts: dict[str, int]) -> str:
     """``"bf16 300, fp32 100, 50 unrecorded"``: a run's steps by arithmetic, in words."""
     parts = [f"{name} {n}" for name, n in sorted(counts.items())]

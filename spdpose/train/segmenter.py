@@ -33,7 +33,7 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
-from spdpose.train.checkpoint import Checkpoint, run_steps
+from spdpose.train.checkpoint import Checkpoint, run_steps, settings_changes
 from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -318,7 +318,9 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
     ``cfg`` must be the checkpoint's own (:func:`checkpoint_segnet`; a widened one comes from
     ``spdpose train grow``). A checkpoint's ``grown_from`` is kept in every later save.
     ``saved`` is ``checkpoint`` as the caller loaded it already
-    (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once.
+    (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once. A resumed run
+    trains with this call's ``settings`` (a stop may change them, e.g. ``class_balance``), and
+    logs those that differ from the checkpoint's.
 
     Raises:
         ValueError: the checkpoint holds a network of another configuration.
@@ -339,6 +341,9 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                       saved=saved)
     if "grown_from" in ckpt.saved:
         ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
+    changes = settings_changes(ckpt.saved.get("settings", {}), asdict(settings))
+    if changes and log is not None:
+        log(f"resuming with this command's settings, not the checkpoint's ({changes})")
     state = ckpt.state
     weight = None
     if settings.class_balance:
