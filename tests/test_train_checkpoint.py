@@ -100,3 +100,35 @@ def test_settings_changes_names_each_setting_this_call_changes():
     assert settings_changes(saved, {"steps": 20, "lr": 0.001, "crop": (144, 192), "batch": 8}) == ""
     assert settings_changes(saved, {"steps": 20, "lr": 0.0005, "crop": (96, 96), "batch": 8,
                                     "new": 1}) == "lr 0.001 -> 0.0005, crop [144, 192] -> [96, 96]"
+
+
+def _cpu_flags() -> set[str] | None:
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return None
+    lines = [line for line in text.splitlines() if line.startswith("flags")]
+    return set(lines[0].split(":", 1)[1].split()) if lines else None
+
+
+def test_bf16_is_called_emulated_exactly_where_the_cpu_lacks_amx_and_avx512_bf16(tmp_path):
+    from spdpose.train.precision import bf16_native, precision_label
+
+    flags = _cpu_flags()
+    if flags is None:
+        pytest.skip("no /proc/cpuinfo flags to check against")
+    native = bool(flags & {"amx_bf16", "amx_tile", "avx512_bf16"})
+    assert bf16_native() is native
+    assert precision_label("fp32") == "fp32"
+    assert ("emulated" in precision_label("bf16")) is (not native)
+    # and the trainers' log line says so
+    from .cli_runner import run_cli
+
+    shapes = tmp_path / "shapes"
+    assert run_cli("synth", "shapes", shapes, "--per-category", "2", "--seed", "0").exit_code == 0
+    res = run_cli("train", "priors", shapes, "-o", tmp_path / "p.npy", "--epochs", "1",
+                  "--precision", "bf16", "--log", tmp_path / "log")
+    assert res.exit_code == 0, res.stderr
+    first = (tmp_path / "log").read_text().splitlines()[0]
+    assert first.endswith("precision bf16") is native
+    assert ("neither AMX nor AVX-512 BF16" in first) is (not native)

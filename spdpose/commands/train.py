@@ -41,7 +41,7 @@ _THREADS = typer.Option(0, "--threads", help="PyTorch threads (0: its default)."
 _PRECISION = typer.Option(
     "fp32", "--precision", help="Forward-pass arithmetic of this call: fp32, or bf16 "
     "(autocast; faster on CPUs with AMX or AVX-512 BF16, by how much depends on the network: "
-    "BENCHMARKS.md).")
+    "BENCHMARKS.md; elsewhere emulated and many times slower, with a warning).")
 _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
 
@@ -69,15 +69,19 @@ def _read_checkpoint(path: Path, kind: str) -> dict | None:
         return read_checkpoint(path, kind)
 
 
-def _check_precision_and_threads(precision: str, threads: int) -> None:
+def _check_precision_and_threads(precision: str, threads: int) -> str:
+    """Refuse a bad ``--precision`` or ``--threads``; returns the precision for the log line
+    (with a warning where bfloat16 is emulated).
+    """
     from spdpose.errors import InputError
-    from spdpose.train.precision import precision_problem
+    from spdpose.train.precision import precision_label, precision_problem
 
     problem = precision_problem(precision)
     if problem is not None:
         raise InputError("--precision", problem)
     if threads < 0:
         raise InputError("--threads", f"must be 0 (PyTorch's default) or more, got {threads}")
+    return precision_label(precision)
 
 
 def _stamped_log(console, log: Path | None):
@@ -138,9 +142,9 @@ def register(app: typer.Typer) -> None:
 
             if epochs < 1 or batch < 1:
                 raise InputError("--epochs/--batch", "must be at least 1")
-            _check_precision_and_threads(precision, threads)
+            label = _check_precision_and_threads(precision, threads)
             say = _stamped_log(console, log)
-            say(f"training the priors autoencoder on {shapes}; precision {precision}")
+            say(f"training the priors autoencoder on {shapes}; precision {label}")
             report = train_priors(shapes, output, epochs=epochs, batch=batch, lr=lr, seed=seed,
                                   checkpoint=checkpoint, precision=precision, threads=threads,
                                   log=say)
@@ -198,7 +202,7 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
                                  "(--train-points at least 32)")
-            _check_precision_and_threads(precision, threads)
+            label = _check_precision_and_threads(precision, threads)
             _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
             ckpt = checkpoint or output.with_suffix(".pt")
@@ -211,7 +215,7 @@ def register(app: typer.Typer) -> None:
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
                                         crop_size=LITE_CROP, seed=seed, workers=workers, log=say)
             say(f"{len(instances)} training instances from {len(data)} folder(s); "
-                f"precision {precision}")
+                f"precision {label}")
             settings = TrainSettings(steps=steps, batch=batch, lr=lr, train_points=train_points,
                                      seed=seed)
             with _interruptible(console, ckpt):
@@ -362,7 +366,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError("--steps/--batch", "must be at least 1")
             if not 0.0 <= class_balance <= 1.0:
                 raise InputError("--class-balance", f"must be in [0, 1], not {class_balance}")
-            _check_precision_and_threads(precision, threads)
+            label = _check_precision_and_threads(precision, threads)
             _check_scene_folders(list(data))
             ckpt = checkpoint or output.with_suffix(".pt")
             # The network is the checkpoint's (a widened one: `spdpose train grow`), else the
@@ -376,7 +380,7 @@ def register(app: typer.Typer) -> None:
                                   workers=workers, log=say)
             if batch > len(frames.rgb):
                 raise InputError(data[0], f"only {len(frames.rgb)} frames for batches of {batch}")
-            say(f"{len(frames.rgb)} training frames; precision {precision}")
+            say(f"{len(frames.rgb)} training frames; precision {label}")
             settings = SegSettings(steps=steps, batch=batch, lr=lr, seed=seed,
                                    class_balance=class_balance)
             with _interruptible(console, ckpt):
@@ -440,7 +444,7 @@ def register(app: typer.Typer) -> None:
 
             if steps < 1 or batch < 1:
                 raise InputError("--steps/--batch", "must be at least 1")
-            _check_precision_and_threads(precision, threads)
+            label = _check_precision_and_threads(precision, threads)
             _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
                 from spdpose.rgbd_segmenter import check_attachable
@@ -454,7 +458,7 @@ def register(app: typer.Typer) -> None:
                                         crop_size=spec.crop_size, seed=seed, workers=workers,
                                         log=say)
             say(f"{len(instances)} training instances from {len(data)} folder(s); "
-                f"precision {precision}")
+                f"precision {label}")
             settings = ClassifierSettings(steps=steps, batch=batch, lr=lr, seed=seed)
             with _interruptible(console, ckpt):
                 net, state = train_classifier(

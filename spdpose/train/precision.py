@@ -8,7 +8,8 @@ so no loss scaling is needed). On CPUs with AMX or AVX-512 BF16 a step is 1.16x 
 autoencoder, whose float32 Chamfer distance dominates) to 2.7x (classifier) faster than in
 float32 (BENCHMARKS.md, "Training in bfloat16"). It is a speed option of one call, not part
 of a run's saved settings: a run may switch between calls. Elsewhere oneDNN emulates bfloat16
-and the option is slower, not wrong.
+and the option is slower, not wrong: far slower (a DeformNet step 12.6x as long as in float32 on
+a 2-core AVX2 EPYC), so the trainers' first log line warns (:func:`precision_label`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,28 @@ def check_precision(precision: str) -> str:
     problem = precision_problem(precision)
     if problem is not None:
         raise ValueError(f"precision {problem}")
+    return precision
+
+
+def bf16_native() -> bool | None:
+    """Whether this CPU computes bfloat16 in hardware (AMX or AVX-512 BF16); None when this
+    PyTorch cannot tell.
+    """
+    cpu = getattr(torch, "cpu", None)
+    probes = [getattr(cpu, name, None) for name in ("_is_amx_tile_supported",
+                                                   "_is_avx512_bf16_supported")]
+    if not all(callable(probe) for probe in probes):
+        return None
+    return any(bool(probe()) for probe in probes)
+
+
+def precision_label(precision: str) -> str:
+    """``precision`` for a run's log line, with a warning where bfloat16 is emulated: on a
+    2-core AVX2 EPYC a DeformNet step took 12.6x as long in bf16 as in fp32 (BENCHMARKS.md).
+    """
+    if precision == "bf16" and bf16_native() is False:
+        return ("bf16 (warning: this CPU has neither AMX nor AVX-512 BF16, so bfloat16 is "
+                "emulated and far slower than fp32 here)")
     return precision
 
 
