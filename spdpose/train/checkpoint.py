@@ -165,6 +165,22 @@ def settings_changes(saved: dict, given: dict, *, ignore: tuple[str, ...] = ("st
                      if k not in ignore and k in saved and plain(saved[k]) != plain(v))
 
 
+def log_settings_changes(log: Callable[[str], None] | None, saved: dict, given: dict, *,
+                         kept: bool) -> None:
+    """Log the settings of this call that differ from a resumed checkpoint's
+    (:func:`settings_changes`), and which ones the run uses: the checkpoint's (``kept``, the
+    DeformNet trainer) or this call's (the segmenter and classifier trainers). Nothing when none
+    differ or ``log`` is None.
+    """
+    changes = settings_changes(saved, given)
+    if not changes or log is None:
+        return
+    if kept:
+        log(f"resuming with the checkpoint's settings, not this command's ({changes})")
+    else:
+        log(f"resuming with this command's settings, not the checkpoint's ({changes})")
+
+
 def precision_split(step: int, counts: dict[str, int]) -> str:
     """``"bf16 300, fp32 100, 50 unrecorded"``: a run's steps by arithmetic, in words."""
     parts = [f"{name} {n}" for name, n in sorted(counts.items())]

@@ -30,7 +30,7 @@ from spdpose.instance_classifier import (
     encode_instance,
 )
 from spdpose.preprocess import normalise_crop, sample_choose
-from spdpose.train.checkpoint import Checkpoint, run_steps, settings_changes
+from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -150,9 +150,7 @@ def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, 
     opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec)},
                       saved=saved)
-    changes = settings_changes(ckpt.saved.get("settings", {}), asdict(settings))
-    if changes and log is not None:
-        log(f"resuming with this command's settings, not the checkpoint's ({changes})")
+    log_settings_changes(log, ckpt.saved.get("settings", {}), asdict(settings), kept=False)
     state = ckpt.state
     net.train()
     running = [0.0, state["step"]]  # loss sum, step of the last log line

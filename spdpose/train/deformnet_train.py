@@ -19,7 +19,7 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
 from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from spdpose.train.checkpoint import Checkpoint, run_steps, settings_changes
+from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -240,9 +240,7 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                                              "settings": asdict(settings)}, check=same_network,
                       saved=saved)
     if "settings" in ckpt.saved:
-        changes = settings_changes(ckpt.saved["settings"], asdict(settings))
-        if changes and log is not None:
-            log(f"resuming with the checkpoint's settings, not this command's ({changes})")
+        log_settings_changes(log, ckpt.saved["settings"], asdict(settings), kept=True)
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
         ckpt.extra["settings"] = asdict(settings)
     if "grown_from" in ckpt.saved:  # spdpose.train.grow: kept in every later save

@@ -33,7 +33,7 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
-from spdpose.train.checkpoint import Checkpoint, run_steps, settings_changes
+from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
@@ -341,9 +341,7 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                       saved=saved)
     if "grown_from" in ckpt.saved:
         ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
-    changes = settings_changes(ckpt.saved.get("settings", {}), asdict(settings))
-    if changes and log is not None:
-        log(f"resuming with this command's settings, not the checkpoint's ({changes})")
+    log_settings_changes(log, ckpt.saved.get("settings", {}), asdict(settings), kept=False)
     state = ckpt.state
     weight = None
     if settings.class_balance:
