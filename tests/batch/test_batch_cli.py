@@ -268,7 +268,8 @@ def _stopped_while_loading(proc: subprocess.Popen, count: int) -> list[int]:
     stopped: list[int] = []
     while len(stopped) < count and time.monotonic() < deadline and proc.poll() is None:
         for pid in _workers(proc.pid):
-            if pid not in stopped:
+            # (Both workers can appear between two polls: stop no more than asked for.)
+            if pid not in stopped and len(stopped) < count:
                 os.kill(pid, signal.SIGSTOP)
                 stopped.append(pid)
         time.sleep(0.001)
