@@ -11,7 +11,8 @@ that the procedure stops after a few hypotheses (clean) or runs all 128 (70 %). 
 with the reference's parameters (5-point samples, 128 hypotheses, 1/10 diameter, 99 %, refit):
 
 - ``spdpose``: :func:`spdpose.align.ransac_umeyama` (Horn closed-form fits, one-product scoring)
-- ``spdpose-svd-fits``: the same with the hypotheses fitted by the batched LAPACK SVD
+- ``spdpose-svd-fits``: the same with the hypotheses fitted by the batched LAPACK SVD of
+  their points
 - ``per-hypothesis loop``: the reference's sequential loop (one Umeyama SVD and one residual pass
   per hypothesis, early stop), as a plain numpy implementation would write it
 - ``compare`` (with ``--compare FILE``): ``ransac_umeyama`` of another version of
@@ -72,8 +73,13 @@ def per_hypothesis_loop(src, tgt, rng, max_hypotheses=128):
     return align.umeyama(src[best_inliers], tgt[best_inliers])
 
 
-def _svd_fit(both):
-    return align.umeyama_batch(both[..., :3], both[..., 3:])
+_HORN = align._horn_from_moments
+
+
+def _svd_fits(cov, var_s, mu_s, mu_t):
+    """The closed form with every hypothesis marked for the SVD refit of its points."""
+    scale, rotation, translation, _ = _HORN(cov, var_s, mu_s, mu_t)
+    return scale, rotation, translation, np.arange(len(scale))
 
 
 def _load_align(path: Path):
@@ -91,29 +97,51 @@ def _load_align(path: Path):
         raise SystemExit(2) from None
 
 
-def model_correspondences(frames: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The (NOCS, camera points) sets that ``spdpose batch`` with the bundled models fits."""
+def model_correspondences(frames: int) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """The (NOCS, camera points) sets that ``spdpose batch`` with the bundled models fits,
+    grouped by frame."""
     import spdpose.pipeline as pipeline
     from spdpose.bench import default_model_paths, synth_frames
     from spdpose.cli import build_app
 
     model, segmenter = default_model_paths()
-    sets = []
-    fit = pipeline.ransac_umeyama
+    groups = []
+    fit = pipeline.ransac_umeyama_many
 
-    def record(src, tgt, rng, **kw):
-        sets.append((np.array(src, np.float64), np.array(tgt, np.float64)))
-        return fit(src, tgt, rng, **kw)
+    def record(pairs, rng, **kw):
+        groups.append([(np.array(src, np.float64), np.array(tgt, np.float64))
+                       for src, tgt in pairs])
+        return fit(pairs, rng, **kw)
 
     with tempfile.TemporaryDirectory() as tmp:
         synth_frames(Path(tmp) / "frames", frames, seed=0, objects=4)
-        pipeline.ransac_umeyama = record
+        pipeline.ransac_umeyama_many = record
         try:
             build_app()(["batch", f"{tmp}/frames", "-o", f"{tmp}/out", "-m", str(model),
                          "--segmenter", str(segmenter), "--no-ply", "-q"], standalone_mode=False)
         finally:
-            pipeline.ransac_umeyama = fit
-    return sets
+            pipeline.ransac_umeyama_many = fit
+    return [g for g in groups if g]
+
+
+def _time_frames(variants: dict, groups: list, repeats: int) -> dict[str, list[float]]:
+    """ms per instance of fitting each frame's sets, by one call per frame or one per set."""
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    for rep in range(repeats):
+        for k, pairs in enumerate(groups):
+            order = list(variants.items())
+            if (rep + k) % 2:
+                order.reverse()
+            for name, fn in order:
+                rng = np.random.default_rng(rep * len(groups) + k)
+                t = time.perf_counter()
+                fn(pairs, rng)
+                times[name].append(1e3 * (time.perf_counter() - t) / len(pairs))
+    return times
+
+
+def _one_call_per_set(fit):
+    return lambda pairs, rng: [fit(src, tgt, rng) for src, tgt in pairs]
 
 
 def _summary(ts: list[float]) -> dict:
@@ -123,7 +151,6 @@ def _summary(ts: list[float]) -> dict:
 
 
 def _time_row(variants: dict, sets: list, repeats: int) -> dict[str, list[float]]:
-    horn = align._horn_fit
     times: dict[str, list[float]] = {k: [] for k in variants}
     for rep in range(repeats):  # interleaved, so that all see the same load
         for k, (src, tgt) in enumerate(sets):
@@ -133,12 +160,12 @@ def _time_row(variants: dict, sets: list, repeats: int) -> dict[str, list[float]
             for name, fn in order:
                 rng = np.random.default_rng(rep * len(sets) + k)
                 if name == "spdpose-svd-fits":
-                    align._horn_fit = _svd_fit
+                    align._horn_from_moments = _svd_fits
                     fn = variants["spdpose"]
                 t = time.perf_counter()
                 fn(src, tgt, rng)
                 times[name].append(1e3 * (time.perf_counter() - t))
-                align._horn_fit = horn
+                align._horn_from_moments = _HORN
     return times
 
 
@@ -149,6 +176,19 @@ def _agreement(other, sets: list) -> dict:
         b = other(src, tgt, np.random.default_rng(k))
         worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
         same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
+    return {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}
+
+
+def _frame_agreement(groups: list) -> dict:
+    """One call per frame against one call per set with the same generator."""
+    worst, same = 0.0, True
+    for k, pairs in enumerate(groups):
+        many = align.ransac_umeyama_many(pairs, np.random.default_rng(k))
+        rng = np.random.default_rng(k)
+        for a, (src, tgt) in zip(many, pairs, strict=True):
+            b = align.ransac_umeyama(src, tgt, rng)
+            worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
+            same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
     return {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}
 
 
@@ -183,7 +223,8 @@ def main() -> None:  # noqa: D103
             row["compare_answers"] = _agreement(other, [(src, tgt)])
         out["rows"].append(row)
     if args.model_frames > 0:
-        sets = model_correspondences(args.model_frames)
+        groups = model_correspondences(args.model_frames)
+        sets = [pair for pairs in groups for pair in pairs]
         used = [align.ransac_umeyama(s, t, np.random.default_rng(k)).n_hypotheses
                 for k, (s, t) in enumerate(sets)]
         times = _time_row(variants, sets, max(1, args.repeats // max(1, len(sets))))
@@ -194,6 +235,16 @@ def main() -> None:  # noqa: D103
         row.update({name: _summary(ts) for name, ts in times.items()})
         if other is not None:
             row["compare_answers"] = _agreement(other, sets)
+        out["rows"].append(row)
+        per_frame = {"spdpose, one call per frame": align.ransac_umeyama_many,
+                     "spdpose, one call per instance": _one_call_per_set(align.ransac_umeyama)}
+        if other is not None:
+            per_frame["compare, one call per instance"] = _one_call_per_set(other)
+        times = _time_frames(per_frame, groups, max(1, args.repeats // max(1, len(groups))))
+        row = {"outliers": "bundled models, ms per instance of a frame's fits",
+               "frames": len(groups), "sets": len(sets)}
+        row.update({name: _summary(ts) for name, ts in times.items()})
+        row["one_call_answers"] = _frame_agreement(groups)
         out["rows"].append(row)
     out["load_after"] = os.getloadavg()
     print(json.dumps(out, indent=2))

@@ -30,6 +30,7 @@ _LAZY = {
     "ObjectResult": "spdpose.results",
     "DeformNetSession": "spdpose.deformnet",
     "ransac_umeyama": "spdpose.align",
+    "ransac_umeyama_many": "spdpose.align",
 }
 
 __all__ = ["__version__", "InputError", "SpdposeError", *_LAZY]

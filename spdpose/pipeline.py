@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from spdpose import __version__
-from spdpose.align import ransac_umeyama
+from spdpose.align import ransac_umeyama_many
 from spdpose.blas_threads import SerialBlas
 from spdpose.camera import Intrinsics, backproject
 from spdpose.categories import class_id, implausible_size
@@ -201,6 +201,13 @@ class Predictor:
                 np.array([cat_ids[i] for i in batch], dtype=np.int64),
             )
         t2 = time.perf_counter()
+        pairs = []
+        for k, i in enumerate(batch):
+            # Several samples can fall on one crop pixel; the reference keeps each pixel once.
+            first = first_occurrences(prepared[i].choose)
+            pairs.append((out.nocs[k, first], prepared[i].points[first]))
+        # All instances in one call: the same draws, in the same order, as one call each.
+        fits = dict(zip(batch, ransac_umeyama_many(pairs, rng), strict=True))
         row = {i: k for k, i in enumerate(batch)}
         for i, det in enumerate(detections):
             inst = prepared[i]
@@ -209,13 +216,9 @@ class Predictor:
                 doc.objects.append(_identity_object(
                     det, n_valid[i], STATUS_TOO_FEW_POINTS, 2.0 * np.abs(prior).max(axis=0)))
                 continue
-            k = row[i]
-            # Several samples can fall on one crop pixel; the reference keeps each pixel once.
-            first = first_occurrences(inst.choose)
-            shape = out.shape[k]
-            fit = ransac_umeyama(out.nocs[k, first], inst.points[first], rng)
-            doc.objects.append(_fitted_object(det, inst.n_valid, fit, 2.0 * np.abs(shape).max(axis=0),
-                                              shape))
+            shape = out.shape[row[i]]
+            doc.objects.append(_fitted_object(det, inst.n_valid, fits[i],
+                                              2.0 * np.abs(shape).max(axis=0), shape))
         t3 = time.perf_counter()
         doc.timings_ms.update(preprocess=1e3 * (t1 - t0), network=1e3 * (t2 - t1),
                               fit=1e3 * (t3 - t2))
@@ -224,17 +227,21 @@ class Predictor:
                           rng: np.random.Generator, doc: FrameResult) -> None:
         t0 = time.perf_counter()
         depth = frame.depth.metres
+        kept, pairs = [], []
         for det in detections:
             rows, cols = np.nonzero(det.mask & (depth > 0))
             coords = nocs_map[rows, cols]
             nocs_size = 2.0 * np.abs(coords).max(axis=0) if rows.size else np.zeros(3)
-            if rows.size < MIN_POINTS:
-                doc.objects.append(_identity_object(det, int(rows.size), STATUS_TOO_FEW_POINTS,
+            kept.append((det, int(rows.size), nocs_size))
+            if rows.size >= MIN_POINTS:
+                pairs.append((coords, backproject(depth, frame.intrinsics, rows, cols)))
+        fits = iter(ransac_umeyama_many(pairs, rng))
+        for det, n_points, nocs_size in kept:
+            if n_points < MIN_POINTS:
+                doc.objects.append(_identity_object(det, n_points, STATUS_TOO_FEW_POINTS,
                                                     nocs_size))
-                continue
-            points = backproject(depth, frame.intrinsics, rows, cols)
-            fit = ransac_umeyama(coords, points, rng)
-            doc.objects.append(_fitted_object(det, int(rows.size), fit, nocs_size, None))
+            else:
+                doc.objects.append(_fitted_object(det, n_points, next(fits), nocs_size, None))
         doc.timings_ms.update(fit=1e3 * (time.perf_counter() - t0))
 
 

@@ -66,12 +66,13 @@ def test_network_product_runs_on_one_blas_thread(serial, tiny_model, monkeypatch
 
 def test_predict_fits_on_one_blas_thread(serial, tiny_model, box_scene, monkeypatch):
     seen = []
-    _spy(monkeypatch, pipeline_module, "ransac_umeyama", serial, seen)
+    _spy(monkeypatch, pipeline_module, "ransac_umeyama_many", serial, seen)
     frame = load_frame(box_scene["rgb"], box_scene["depth"], PRESETS["real275"])
     dets = detections_from_files(box_scene["mask"], (480, 640), meta_path=box_scene["meta"])
     predictor = Predictor(tiny_model)
     result = predictor.predict(frame, dets, seed=3)
-    assert len(seen) == len(dets) == len(result.objects)
+    assert len(dets) == len(result.objects) > 1
+    assert len(seen) == 1  # all of a frame's fits in one call
     assert all(t == [1] * len(t) for t in seen)
     assert max(serial.threads()) >= 2
 
@@ -79,5 +80,5 @@ def test_predict_fits_on_one_blas_thread(serial, tiny_model, box_scene, monkeypa
     files = FrameFiles(rgb=box_scene["rgb"], depth=box_scene["depth"], masks=box_scene["mask"],
                        meta=box_scene["meta"])
     result, rendered = predict_files(predictor, files, PRESETS["real275"], seed=3)
-    assert len(seen) == len(dets) and all(t == [1] * len(t) for t in seen)
+    assert len(seen) == 1 and all(t == [1] * len(t) for t in seen)
     assert rendered and max(serial.threads()) >= 2
