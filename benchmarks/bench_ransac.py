@@ -25,6 +25,14 @@ objects each), each set timed once per repeat; its figures are medians over all 
 answers of ``compare`` are checked against ``spdpose`` on every set (the largest sRT difference
 and whether the inliers agree).
 
+``--in-pipeline N`` times the fits where ``spdpose bench`` does, right after each frame's
+network run on caches it has just cooled: ``spdpose bench``'s path (the bundled models, N
+synthetic frames, seed 0, 4 objects) with each frame's fitting call replaced by both variants on
+the same inputs and the same generator state, in alternating order; the variant run first sees
+the pipeline's cold state, the second a warm one. The variants are ``spdpose, one call per
+frame`` and ``compare, one call per instance`` (with ``--compare``) or ``spdpose, one call per
+instance``; the answers of the two are checked against each other.
+
 Prints JSON on stdout: median and 10th/90th percentile ms per call, and the hypotheses used.
 """
 
@@ -179,6 +187,53 @@ def _agreement(other, sets: list) -> dict:
     return {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}
 
 
+def in_pipeline(frames: int, other) -> dict:
+    """Both variants on each frame's sets inside ``spdpose bench``'s run (see the module doc)."""
+    import spdpose.pipeline as pipeline
+    from spdpose.bench import BenchOptions, default_model_paths, run_bench
+
+    many = pipeline.ransac_umeyama_many
+    each = _one_call_per_set(other or align.ransac_umeyama)
+    names = ("spdpose, one call per frame",
+             "compare, one call per instance" if other else "spdpose, one call per instance")
+    first: dict[str, list[float]] = {n: [] for n in names}
+    second: dict[str, list[float]] = {n: [] for n in names}
+    worst, same, calls = 0.0, True, [0]
+
+    def both(pairs, rng, **kw):
+        start = rng.bit_generator.state
+        order = (0, 1) if calls[0] % 2 == 0 else (1, 0)
+        calls[0] += 1
+        answers = {}
+        for rank, which in enumerate(order):
+            rng.bit_generator.state = start
+            t = time.perf_counter()
+            answers[which] = (many(pairs, rng, **kw) if which == 0 else each(pairs, rng))
+            dt = 1e3 * (time.perf_counter() - t) / max(1, len(pairs))
+            (first if rank == 0 else second)[names[which]].append(dt)
+            if which == 0:
+                end = rng.bit_generator.state
+        rng.bit_generator.state = end
+        nonlocal worst, same
+        for a, b in zip(answers[0], answers[1], strict=True):
+            worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
+            same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
+        return answers[0]
+
+    model, segmenter = default_model_paths()
+    pipeline.ransac_umeyama_many = both
+    try:
+        run_bench([model], BenchOptions(frames=frames, objects=4, segmenter=segmenter),
+                  progress=lambda *a: None)
+    finally:
+        pipeline.ransac_umeyama_many = many
+    return {"outliers": "inside spdpose bench, ms per instance of a frame's fits",
+            "frames": calls[0],
+            "run_first": {n: _summary(v) for n, v in first.items()},
+            "run_second": {n: _summary(v) for n, v in second.items()},
+            "answers": {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}}
+
+
 def _frame_agreement(groups: list) -> dict:
     """One call per frame against one call per set with the same generator."""
     worst, same = 0.0, True
@@ -197,6 +252,8 @@ def main() -> None:  # noqa: D103
     parser.add_argument("--points", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--compare", type=Path, help="another spdpose/align.py to time beside")
+    parser.add_argument("--in-pipeline", type=int, default=0,
+                        help="add a row timed inside spdpose bench's run on N frames")
     parser.add_argument("--model-frames", type=int, default=0,
                         help="add a row of the bundled models' correspondences on N frames")
     args = parser.parse_args()
@@ -246,6 +303,8 @@ def main() -> None:  # noqa: D103
         row.update({name: _summary(ts) for name, ts in times.items()})
         row["one_call_answers"] = _frame_agreement(groups)
         out["rows"].append(row)
+    if args.in_pipeline > 0:
+        out["rows"].append(in_pipeline(args.in_pipeline, other))
     out["load_after"] = os.getloadavg()
     print(json.dumps(out, indent=2))
 
