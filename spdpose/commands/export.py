@@ -9,9 +9,9 @@ import typer
 from spdpose.commands.common import stderr_console, user_errors
 from spdpose.errors import InputError
 
-_SCOPE_HELP = ("Part of the network made int8: backbone (the ResNet; the only scope measured "
-               "to keep the answers within 1 degree and 2 mm, median), backbone+up1, psp, all "
-               "(faster on the official-size network, answers moved by degrees).")
+_SCOPE_HELP = ("Part of the network made int8: backbone (the ResNet; the scope that moves the "
+               "answers least: 0.6-1.2 degrees and under 1 mm, median, in BENCHMARKS.md), "
+               "backbone+up1, psp, all (faster, answers moved by degrees).")
 
 
 def _quantize(console, model: Path, out: Path, frames: int, method: str, scope: str) -> None:
