@@ -198,12 +198,13 @@ def in_pipeline(frames: int, other) -> dict:
              "compare, one call per instance" if other else "spdpose, one call per instance")
     first: dict[str, list[float]] = {n: [] for n in names}
     second: dict[str, list[float]] = {n: [] for n in names}
-    worst, same, calls = 0.0, True, [0]
+    worst, same, calls, sets = 0.0, True, [0], [0]
 
     def both(pairs, rng, **kw):
         start = rng.bit_generator.state
         order = (0, 1) if calls[0] % 2 == 0 else (1, 0)
         calls[0] += 1
+        sets[0] += len(pairs)
         answers = {}
         for rank, which in enumerate(order):
             rng.bit_generator.state = start
@@ -228,7 +229,7 @@ def in_pipeline(frames: int, other) -> dict:
     finally:
         pipeline.ransac_umeyama_many = many
     return {"outliers": "inside spdpose bench, ms per instance of a frame's fits",
-            "frames": calls[0],
+            "frames": calls[0], "sets": sets[0],
             "run_first": {n: _summary(v) for n, v in first.items()},
             "run_second": {n: _summary(v) for n, v in second.items()},
             "answers": {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}}

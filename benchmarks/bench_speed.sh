@@ -63,8 +63,9 @@ if [ -f "$ckpt" ]; then
 fi
 
 # --- timings ---
-say "RANSAC-Umeyama: vectorised vs the per-hypothesis loop"
-"$bin/python" "$root/benchmarks/bench_ransac.py" --repeats "$repeats" > "$out/ransac.json"
+say "RANSAC-Umeyama: vectorised vs the per-hypothesis loop, and a frame's fits in one call"
+"$bin/python" "$root/benchmarks/bench_ransac.py" --repeats "$repeats" \
+  --model-frames "$frames_lite" --in-pipeline "$frames_lite" > "$out/ransac.json"
 
 say "whole frames with the default models (segmenter + light DeformNet), 4 objects"
 "$bin/spdpose" bench --model "$lite" --segmenter "$seg" --frames "$frames_lite" --objects 4 \

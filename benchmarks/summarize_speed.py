@@ -90,15 +90,32 @@ def answers(label: str, doc: dict) -> str:
 
 
 def ransac(doc: dict) -> str:
-    """RANSAC-Umeyama ms per instance."""
-    names = [k for k in doc["rows"][0] if isinstance(doc["rows"][0][k], dict)]
+    """RANSAC-Umeyama ms per instance: the synthetic rows as a table, the model rows as a list."""
+    synthetic = [r for r in doc["rows"] if isinstance(r["outliers"], (int, float))]
+    names = [k for k, v in synthetic[0].items() if isinstance(v, dict) and "median_ms" in v] \
+        if synthetic else []
     header = ["outliers", "hypotheses used", *[f"{n} ms (p10-p90)" for n in names]]
     rows = []
-    for r in doc["rows"]:
+    for r in synthetic:
         rows.append([f"{100 * r['outliers']:.0f} %", str(r["hypotheses_used"])]
                     + [f"{r[n]['median_ms']:.3f} ({r[n]['p10_ms']:.3f}-{r[n]['p90_ms']:.3f})"
                        for n in names])
-    return _table(header, rows)
+    parts = [_table(header, rows)] if synthetic else []
+    for r in doc["rows"]:
+        if r in synthetic:
+            continue
+        cells = [f"{k} {v['median_ms']:.3f}" for k, v in r.items()
+                 if isinstance(v, dict) and "median_ms" in v]
+        for when in ("run_first", "run_second"):
+            cells += [f"{when.replace('_', ' ')}: {k} {v['median_ms']:.3f}"
+                      for k, v in r.get(when, {}).items()]
+        agree = [v for k, v in r.items() if k.endswith("answers") and isinstance(v, dict)]
+        same = all(a.get("same_inliers_and_hypotheses") for a in agree)
+        parts.append(f"- {r['outliers']} ({r.get('sets', '?')} sets, {r.get('frames', '?')} "
+                     f"frames; medians, ms): " + "; ".join(cells)
+                     + ("; answers agree" if agree and same else "; answers differ" if agree
+                        else ""))
+    return "\n".join(parts)
 
 
 def session_options(doc: dict) -> str:
