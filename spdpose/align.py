@@ -592,6 +592,22 @@ def _best_hypothesis(scorer: _Scorer, coef: np.ndarray, limit: np.ndarray, sampl
     return float(ratios[best]), masks[chunk][best - bounds[chunk]], n_used
 
 
+def _moments(means: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Moments of point subsets from the means of their :class:`_Scorer` features.
+
+    Args:
+        means: (B, 17) feature means over each subset.
+
+    Returns:
+        cov (B, 3, 3) cross-covariance (target i by source j), var_s (B,) source variance, and
+        the subsets' source and target means (B, 3) in the centred frame.
+    """
+    q_bar, p_bar = means[:, 9:12], means[:, 12:15]
+    cov = means[:, :9].reshape(-1, 3, 3) - q_bar[:, :, None] * p_bar[:, None, :]
+    var_s = means[:, 16] - (p_bar * p_bar).sum(axis=1)
+    return cov, var_s, p_bar, q_bar
+
+
 def _fit_hypotheses(scorers: list[_Scorer], draws: list[np.ndarray]) -> tuple[np.ndarray, ...]:
     """Umeyama similarities of every drawn sample of every set, in the centred frame.
 
@@ -610,9 +626,7 @@ def _fit_hypotheses(scorers: list[_Scorer], draws: list[np.ndarray]) -> tuple[np
     # the frame of the centred points, where the scoring needs them.
     sums = [sc.rows[idx.T].sum(axis=0) for sc, idx in zip(scorers, draws, strict=True)]
     sums = (sums[0] if len(sums) == 1 else np.concatenate(sums)) * (1.0 / sample_size)
-    q_bar, p_bar = sums[:, 9:12], sums[:, 12:15]
-    cov = sums[:, :9].reshape(-1, 3, 3) - q_bar[:, :, None] * p_bar[:, None, :]
-    var_s = sums[:, 16] - (p_bar * p_bar).sum(axis=1)
+    cov, var_s, p_bar, q_bar = _moments(sums)
     scale, rotation, translation, redo = _horn_from_moments(cov, var_s, p_bar, q_bar)
     if redo.size:  # ill-conditioned samples (near-collinear): the SVD of their centred points
         owner = redo // max_hypotheses
@@ -667,10 +681,7 @@ def _refit(scorers: list[_Scorer], inliers: list[np.ndarray]) -> list[Similarity
     keep = [j for j, m in enumerate(means) if m is not None]
     if not keep:
         return out
-    sums = np.array([means[j] for j in keep])  # (K, 17)
-    q_bar, p_bar = sums[:, 9:12], sums[:, 12:15]
-    cov = sums[:, :9].reshape(-1, 3, 3) - q_bar[:, :, None] * p_bar[:, None, :]
-    var_s = sums[:, 16] - (p_bar * p_bar).sum(axis=1)
+    cov, var_s, p_bar, q_bar = _moments(np.array([means[j] for j in keep]))
     mu_s = np.array([scorers[j].mu_s for j in keep]) + p_bar
     mu_t = np.array([scorers[j].mu_t for j in keep]) + q_bar
     scale, rotation, translation = _similarity_from_moments(cov, var_s, mu_s, mu_t)
