@@ -50,13 +50,14 @@ from pathlib import Path
 import numpy as np
 
 import spdpose.align as align
+from spdpose.rotations import quaternion_to_matrix
 
 
 def _problem(n: int, outliers: float, seed: int):
     rng = np.random.default_rng(seed)
     src = rng.uniform(-0.5, 0.5, size=(n, 3))
     q = rng.normal(size=4)
-    rot = align._quaternion_matrix((q / np.linalg.norm(q))[None])[0]
+    rot = quaternion_to_matrix(q)
     t = np.array([0.05, -0.02, 0.8])
     tgt = 0.2 * src @ rot.T + t + rng.normal(0, 0.002, size=(n, 3))
     k = int(outliers * n)
@@ -177,14 +178,20 @@ def _time_row(variants: dict, sets: list, repeats: int) -> dict[str, list[float]
     return times
 
 
-def _agreement(other, sets: list) -> dict:
+def _answers_agree(result_pairs) -> dict:
+    """The largest sRT difference, and whether inliers and hypothesis counts all agree, over
+    (result, result) pairs of two variants."""
     worst, same = 0.0, True
-    for k, (src, tgt) in enumerate(sets):
-        a = align.ransac_umeyama(src, tgt, np.random.default_rng(k))
-        b = other(src, tgt, np.random.default_rng(k))
+    for a, b in result_pairs:
         worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
         same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
     return {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}
+
+
+def _agreement(other, sets: list) -> dict:
+    return _answers_agree((align.ransac_umeyama(src, tgt, np.random.default_rng(k)),
+                           other(src, tgt, np.random.default_rng(k)))
+                          for k, (src, tgt) in enumerate(sets))
 
 
 def in_pipeline(frames: int, other) -> dict:
@@ -198,13 +205,13 @@ def in_pipeline(frames: int, other) -> dict:
              "compare, one call per instance" if other else "spdpose, one call per instance")
     first: dict[str, list[float]] = {n: [] for n in names}
     second: dict[str, list[float]] = {n: [] for n in names}
-    worst, same, calls, sets = 0.0, True, [0], [0]
+    sizes: list[int] = []  # sets per frame, in call order
+    compared = []  # (one call per frame, one call per set) result pairs
 
     def both(pairs, rng, **kw):
         start = rng.bit_generator.state
-        order = (0, 1) if calls[0] % 2 == 0 else (1, 0)
-        calls[0] += 1
-        sets[0] += len(pairs)
+        order = (0, 1) if len(sizes) % 2 == 0 else (1, 0)
+        sizes.append(len(pairs))
         answers = {}
         for rank, which in enumerate(order):
             rng.bit_generator.state = start
@@ -215,10 +222,7 @@ def in_pipeline(frames: int, other) -> dict:
             if which == 0:
                 end = rng.bit_generator.state
         rng.bit_generator.state = end
-        nonlocal worst, same
-        for a, b in zip(answers[0], answers[1], strict=True):
-            worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
-            same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
+        compared.extend(zip(answers[0], answers[1], strict=True))
         return answers[0]
 
     model, segmenter = default_model_paths()
@@ -229,23 +233,20 @@ def in_pipeline(frames: int, other) -> dict:
     finally:
         pipeline.ransac_umeyama_many = many
     return {"outliers": "inside spdpose bench, ms per instance of a frame's fits",
-            "frames": calls[0], "sets": sets[0],
+            "frames": len(sizes), "sets": sum(sizes),
             "run_first": {n: _summary(v) for n, v in first.items()},
             "run_second": {n: _summary(v) for n, v in second.items()},
-            "answers": {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}}
+            "answers": _answers_agree(compared)}
 
 
 def _frame_agreement(groups: list) -> dict:
     """One call per frame against one call per set with the same generator."""
-    worst, same = 0.0, True
+    compared = []
     for k, pairs in enumerate(groups):
-        many = align.ransac_umeyama_many(pairs, np.random.default_rng(k))
-        rng = np.random.default_rng(k)
-        for a, (src, tgt) in zip(many, pairs, strict=True):
-            b = align.ransac_umeyama(src, tgt, rng)
-            worst = max(worst, float(np.abs(a.transform.matrix - b.transform.matrix).max()))
-            same = same and bool((a.inliers == b.inliers).all()) and a.n_hypotheses == b.n_hypotheses
-    return {"max_abs_srt_difference": worst, "same_inliers_and_hypotheses": same}
+        each = _one_call_per_set(align.ransac_umeyama)(pairs, np.random.default_rng(k))
+        compared.extend(zip(align.ransac_umeyama_many(pairs, np.random.default_rng(k)), each,
+                            strict=True))
+    return _answers_agree(compared)
 
 
 def main() -> None:  # noqa: D103
