@@ -191,11 +191,6 @@ def _det3(a: np.ndarray) -> np.ndarray:
             + a[..., 0, 2] * (a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0]))
 
 
-def _quaternion_matrix(q: np.ndarray) -> np.ndarray:
-    """(B, 3, 3) rotations of (B, 4) unit quaternions (w, x, y, z)."""
-    return ((q[:, :, None] * q[:, None, :]).reshape(-1, 16) @ _QUAT_TO_ROT).reshape(-1, 3, 3)
-
-
 def umeyama_batch_fast(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, ...]:
     """:func:`umeyama_batch` without a LAPACK SVD per set: Horn's quaternion solution.
 

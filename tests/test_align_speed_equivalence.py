@@ -13,7 +13,6 @@ import pytest
 from spdpose.align import (
     _fit_hypotheses,
     _inliers,
-    _quaternion_matrix,
     _Scorer,
     ransac_umeyama,
     ransac_umeyama_many,
@@ -21,11 +20,12 @@ from spdpose.align import (
     umeyama_batch,
     umeyama_batch_fast,
 )
+from spdpose.rotations import quaternion_to_matrix
 
 
 def _rotations(rng, b):
     q = rng.normal(size=(b, 4))
-    return _quaternion_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))
+    return np.stack([quaternion_to_matrix(row) for row in q])
 
 
 def _sets(rng, b=4000):
