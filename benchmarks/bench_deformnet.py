@@ -8,7 +8,9 @@ float32 matrix product reaches here, measured in the same run. Usage:
 Without --model it builds the official-size network with random weights (needs PyTorch) and
 exports it twice with ``spdpose.train.export``: all rows of the last layers (the reference's
 graph) and only the selected category's rows (``--select-rows``, the export's default). Models
-are timed in turn within each round, so they see the same load. Prints JSON on stdout.
+are timed in turn within each round, so they see the same load. ``--nocs-numpy`` adds a row
+per model whose softmax and ``A @ M`` run in numpy (``DeformNetSession(nocs_in_graph=False)``)
+beside the default, which appends them to the graph. Prints JSON on stdout.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ def main() -> None:  # noqa: D103
     parser.add_argument("--model", type=Path, action="append")
     parser.add_argument("--runs", type=int, default=7)
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--nocs-numpy", action="store_true",
+                        help="also time each model with the softmax and A @ M in numpy")
     args = parser.parse_args()
     from spdpose.deformnet import DeformNetSession
     from spdpose.model_info import inspect_model
@@ -71,8 +75,13 @@ def main() -> None:  # noqa: D103
             export_network(net, priors, path, categories=list(CATEGORIES),
                            name=f"official-size-random-{'selected' if select else 'all'}-rows")
             models.append(path)
-    sessions = {str(m): (DeformNetSession(m, threads=args.threads), inspect_model(m).gflop)
-                for m in models}
+    sessions = {}
+    for m in models:
+        gflop = inspect_model(m).gflop
+        sessions[m.name] = (DeformNetSession(m, threads=args.threads), gflop)
+        if args.nocs_numpy:
+            sessions[f"{m.name} (numpy softmax)"] = (
+                DeformNetSession(m, threads=args.threads, nocs_in_graph=False), gflop)
     # Interleave the matrix-product and network measurements so all see the same load.
     rates: list[float] = []
     t1: dict[str, list[float]] = {k: [] for k in sessions}
@@ -90,7 +99,7 @@ def main() -> None:  # noqa: D103
         one = statistics.median(t1[key]) * 1e3
         four = statistics.median(t4[key]) * 1e3 / 4
         out["models"].append({
-            "model": Path(key).name, "gflop_per_instance": round(gflop, 3),
+            "model": key, "gflop_per_instance": round(gflop, 3),
             "compute_bound_ms_per_instance": round(bound_ms, 1),
             "network_ms_per_instance_batch1": round(one, 1),
             "network_ms_per_instance_batch4": round(four, 1),

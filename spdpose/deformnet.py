@@ -12,6 +12,10 @@ Inputs (B = instances of one frame):
 Outputs:
     assign_mat  (B, n_pts, nv) float32  assignment logits
     deltas      (B, nv, 3) float32  deformation of the prior
+
+spdpose runs each file with ``softmax(assign_mat) @ (prior + deltas)`` appended to its graph
+(:func:`append_nocs_outputs`), so that onnxruntime, not numpy, makes the NOCS coordinates; the
+file itself keeps the contract above.
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ KIND = "deformnet"
 CONTRACT_VERSION = 1
 INPUT_NAMES = ("points", "img", "choose", "cat_id", "prior")
 OUTPUT_NAMES = ("assign_mat", "deltas")
+#: The outputs :func:`append_nocs_outputs` adds: the NOCS coordinates (B, n_pts, 3) and the
+#: reconstruction prior + deltas (B, nv, 3).
+APPENDED_OUTPUTS = ("spdpose_nocs", "spdpose_shape")
 REQUIRED_METADATA = ("spdpose.kind", "spdpose.contract", "spdpose.categories",
                      "spdpose.crop_size", "spdpose.n_pts", "spdpose.nv_prior", "spdpose.priors")
 
@@ -104,6 +111,70 @@ def assignment_product(logits: np.ndarray, shape: np.ndarray) -> np.ndarray:
     return sums[..., :3] / sums[..., 3:]
 
 
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        low, value = value & 0x7F, value >> 7
+        out.append(low | (0x80 if value else 0))
+        if not value:
+            return bytes(out)
+
+
+def _field(number: int, payload: bytes | str | int) -> bytes:
+    """One protobuf field: a varint for an int, length-delimited for bytes or text."""
+    if isinstance(payload, int):
+        return _varint(number << 3) + _varint(payload)
+    raw = payload.encode() if isinstance(payload, str) else payload
+    return _varint(number << 3 | 2) + _varint(len(raw)) + raw
+
+
+def _node(op_type: str, inputs: list[str], output: str, *, axis: int | None = None) -> bytes:
+    """An ONNX ``NodeProto`` (inputs 1, output 2, name 3, op_type 4, attribute 5)."""
+    body = b"".join(_field(1, name) for name in inputs) + _field(2, output)
+    body += _field(3, f"{output}_{op_type.lower()}") + _field(4, op_type)
+    if axis is not None:  # AttributeProto: name 1, i 3, type 20 (INT = 2)
+        body += _field(5, _field(1, "axis") + _field(3, axis) + _field(20, 2))
+    return body
+
+
+def _float_output(name: str) -> bytes:
+    """An ONNX ``ValueInfoProto`` (name 1, type 2) of a float32 (B, N, 3) tensor: TypeProto
+    tensor_type 1, elem_type 1 = FLOAT, shape 2 of three dims (two unnamed, one dim_value 3).
+    """
+    dims = _field(1, b"") * 2 + _field(1, _field(1, 3))
+    return _field(1, name) + _field(2, _field(1, _field(1, 1) + _field(2, dims)))
+
+
+def append_nocs_outputs(model: bytes) -> bytes:
+    """A DeformNet graph that also outputs the NOCS coordinates and the reconstruction.
+
+    Adds ``spdpose_shape = prior + deltas`` and
+    ``spdpose_nocs = Softmax(assign_mat, axis=2) @ spdpose_shape`` (:data:`APPENDED_OUTPUTS`)
+    to the graph and keeps its outputs. onnxruntime's fused softmax and product take about a
+    third of numpy's time on the (B, n_pts, nv) logits, which then never leave the session
+    (BENCHMARKS.md, "The softmax in the graph").
+
+    The edit is made on the serialised bytes, without parsing them: protobuf merges a repeated
+    occurrence of a singular message field into the first, so a second ``ModelProto.graph``
+    (field 7) holding only nodes (``GraphProto`` field 1) and outputs (field 12) appends them
+    to the file's graph. (Parsing with the ``onnx`` package would cost more than a second of
+    import time for every command.) A graph without the contract's names fails to load, and
+    :func:`~spdpose.onnx_session.open_model` then runs the file unedited.
+
+    Args:
+        model: a serialised ONNX DeformNet with the contract's inputs and outputs.
+    """
+    nocs, shape = APPENDED_OUTPUTS
+    # Softmax over axis 2 is the last axis in every opset (before 13 it flattens the leading
+    # axes into rows, which for a 3-D tensor is the same).
+    prob = "spdpose_assign_prob"
+    graph = (_field(1, _node("Add", ["prior", "deltas"], shape))
+             + _field(1, _node("Softmax", ["assign_mat"], prob, axis=2))
+             + _field(1, _node("MatMul", [prob, shape], nocs))
+             + _field(12, _float_output(nocs)) + _field(12, _float_output(shape)))
+    return model + _field(7, graph)
+
+
 class DeformNetSession:
     """One loaded DeformNet ONNX file.
 
@@ -111,11 +182,20 @@ class DeformNetSession:
         path: the ``.onnx`` file.
         threads: intra-op threads of onnxruntime (0: its default, all cores).
         device: ``cpu`` or ``cuda`` (onnxruntime-gpu's CUDA provider).
+        nocs_in_graph: compute ``softmax(assign_mat) @ (prior + deltas)`` inside the session
+            (:func:`append_nocs_outputs`; the default) instead of in numpy
+            (:func:`assignment_product`). The same values within float32 rounding; a graph
+            that cannot take the appended outputs runs the numpy way
+            (:attr:`nocs_in_graph` says which).
     """
 
-    def __init__(self, path: str | Path, threads: int = 0, *, device: str = "cpu"):
-        opened = open_model(path, KIND, "a DeformNet model", threads=threads, device=device)
+    def __init__(self, path: str | Path, threads: int = 0, *, device: str = "cpu",
+                 nocs_in_graph: bool = True):
+        opened = open_model(path, KIND, "a DeformNet model", threads=threads, device=device,
+                            edit=append_nocs_outputs if nocs_in_graph else None)
         self.path, self._session, self.sha256 = opened.path, opened.session, opened.sha256
+        #: Whether :meth:`run` takes the NOCS coordinates from the session (see above).
+        self.nocs_in_graph = opened.edited
         self._serial_blas = SerialBlas()
         meta = opened.require_metadata(REQUIRED_METADATA, "DeformNet")
         try:
@@ -166,17 +246,18 @@ class DeformNetSession:
             cat_id: (B,) int64 indices into ``categories``.
         """
         prior = self.priors[cat_id]
+        feed = {"points": np.ascontiguousarray(points, np.float32),
+                "img": np.ascontiguousarray(img, np.float32),
+                "choose": np.ascontiguousarray(choose, np.int64),
+                "cat_id": np.ascontiguousarray(cat_id, np.int64),
+                "prior": prior}
+        if self.nocs_in_graph:
+            nocs, shape = self._session.run(list(APPENDED_OUTPUTS), feed)
+            return DeformOutput(nocs=nocs, shape=shape)
         # One BLAS thread for the product below: idle OpenBLAS workers would spin on the cores
         # that the next network run needs (spdpose.blas_threads).
         with self._serial_blas():
-            assign, deltas = self._session.run(
-                list(OUTPUT_NAMES),
-                {"points": np.ascontiguousarray(points, np.float32),
-                 "img": np.ascontiguousarray(img, np.float32),
-                 "choose": np.ascontiguousarray(choose, np.int64),
-                 "cat_id": np.ascontiguousarray(cat_id, np.int64),
-                 "prior": prior},
-            )
+            assign, deltas = self._session.run(list(OUTPUT_NAMES), feed)
             shape = prior + deltas
             nocs = assignment_product(np.asarray(assign, np.float32), shape)
         return DeformOutput(nocs=nocs, shape=shape)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,12 +22,15 @@ class OpenedModel:
         session: the onnxruntime ``InferenceSession`` (CPU; CUDA first with ``device="cuda"``).
         metadata: its ``metadata_props``.
         sha256: hex digest of the file, for result documents.
+        edited: whether the session runs ``open_model``'s ``edit`` of the file's graph (False:
+            the file as it is).
     """
 
     path: Path
     session: object
     metadata: dict[str, str]
     sha256: str
+    edited: bool = False
 
     def require_metadata(self, keys: Iterable[str], what: str) -> dict[str, str]:
         """The metadata, once a file that lacks any of ``keys`` is refused.
@@ -82,7 +85,7 @@ def _load_failure(err: Exception, ort_version: str) -> str:
 
 
 def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, threads: int = 0,
-               device: str = "cpu") -> OpenedModel:
+               device: str = "cpu", edit: Callable[[bytes], bytes] | None = None) -> OpenedModel:
     """Load ``path`` with onnxruntime and check that its ``spdpose.kind`` is ``kind`` (or one
     of several).
 
@@ -92,6 +95,10 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
         what: the kind in words for messages ("a DeformNet model", "a segmenter").
         threads: intra-op threads (0: onnxruntime's default, all cores).
         device: ``cpu`` (default) or ``cuda`` (onnxruntime's CUDA provider, CPU for the rest).
+        edit: a change to the serialised graph that onnxruntime runs instead of the file's
+            (e.g. extra output nodes); the metadata and ``sha256`` stay the file's. Where the
+            edit raises, or its graph does not load, the file is run as it is
+            (``OpenedModel.edited`` says which).
 
     Raises:
         InputError: the file is missing, not loadable, or of another kind; ``cuda`` without
@@ -120,11 +127,23 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
     # 9.4 without, the network alone at the same speed either way (BENCHMARKS.md).
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.log_severity_level = 3
-    try:
-        session = ort.InferenceSession(data, options, providers=providers)
-    except Exception as err:  # onnxruntime raises several unrelated types for a bad file
-        raise InputError(path, f"not a loadable ONNX model ({_load_failure(err, ort.__version__)})"
-                         ) from None
+    sha256 = hashlib.sha256(data).hexdigest()
+    session = None
+    if edit is not None:
+        # An edit is an optimisation: a file it cannot handle still runs unedited, and a file
+        # onnxruntime refuses is reported below as the file's own failure.
+        try:
+            session = ort.InferenceSession(edit(data), options, providers=providers)
+        except Exception:  # any failure of the edit falls back to the file
+            session = None
+    edited = session is not None
+    if session is None:
+        try:
+            session = ort.InferenceSession(data, options, providers=providers)
+        except Exception as err:  # onnxruntime raises several unrelated types for a bad file
+            raise InputError(path, "not a loadable ONNX model "
+                             f"({_load_failure(err, ort.__version__)})") from None
+    del data
     if device == "cuda" and "CUDAExecutionProvider" not in session.get_providers():
         # onnxruntime-gpu falls back to the CPU when CUDA cannot start (no GPU, no driver, or
         # CUDA/cuDNN libraries it cannot load); a user who asked for the GPU is told.
@@ -136,4 +155,4 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
     if found not in ((kind,) if isinstance(kind, str) else kind):
         it = f"an spdpose {found!r} model" if found else "an ONNX model without spdpose metadata"
         raise InputError(path, f"not {what}: it is {it}")
-    return OpenedModel(path, session, meta, hashlib.sha256(data).hexdigest())
+    return OpenedModel(path, session, meta, sha256, edited)

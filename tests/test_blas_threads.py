@@ -54,7 +54,7 @@ def _spy(monkeypatch, module, name, serial, seen):
 def test_network_product_runs_on_one_blas_thread(serial, tiny_model, monkeypatch):
     seen = []
     _spy(monkeypatch, deformnet_module, "assignment_product", serial, seen)
-    s = DeformNetSession(tiny_model)
+    s = DeformNetSession(tiny_model, nocs_in_graph=False)  # the product numpy computes
     rng = np.random.default_rng(0)
     out = s.run((rng.normal(0, 0.05, (2, 128, 3)) + [0, 0, 0.8]).astype(np.float32),
                 rng.normal(size=(2, 3, 32, 32)).astype(np.float32),

@@ -149,6 +149,7 @@ def test_bundled_deformnet_is_the_committed_checkpoint():
 
     saved = torch.load(ROOT / "models/checkpoints/deformnet_lite.pt", weights_only=True)
     session = DeformNetSession(default_deformnet())
+    assert session.nocs_in_graph  # the softmax and product below are onnxruntime's
     meta = session._session.get_modelmeta().custom_metadata_map
     assert json.loads(meta["spdpose.training"])["steps"] == saved["state"]["step"]
     net = DeformNet(DeformNetConfig.from_dict(saved["config"]), select_rows=True)
