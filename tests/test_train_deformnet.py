@@ -274,3 +274,39 @@ def test_train_deformnet_refuses_an_unknown_precision_or_negative_threads(tiny_s
         assert res.exit_code == 2
         assert res.stderr.strip() == f"error: {flag}: {message}"
         assert not (tmp_path / "x.onnx").exists() and not (tmp_path / "x.pt").exists()
+
+
+def test_a_resumed_run_can_lower_its_learning_rate_floor(tiny_scenes, tmp_path):
+    """--lr-floor changes the end of the cosine from the resumed step on, is kept in the
+    checkpoint for later resumes, and the optimiser runs at the new schedule's rate."""
+    from dataclasses import replace
+
+    from spdpose.train.deformnet_train import learning_rate, train_deformnet
+
+    data = build_instances([tiny_scenes], tmp_path / "cache", crop_size=96)
+    priors = np.load("models/priors/priors_synth.npy").astype(np.float32)
+    base = TrainSettings(steps=2, batch=2, train_points=64)
+    train_deformnet(data, priors, tmp_path / "r.pt", settings=base)
+    logged = []
+    _, state, used = train_deformnet(data, priors, tmp_path / "r.pt",
+                                     settings=replace(base, steps=3), lr_floor=0.01,
+                                     log=logged.append)
+    assert state.step == 3 and used.lr_floor == 0.01 and used.lr == base.lr
+    assert "learning-rate floor 0.05 -> 0.01 of the peak from step 2 on" in logged
+    saved = torch.load(tmp_path / "r.pt", weights_only=True)
+    assert saved["settings"]["lr_floor"] == 0.01
+    # The last step (index 2 of 3) ran at the new floor's cosine: lr (0.01 + 0.99 * 0.25).
+    expected = learning_rate(2, used)
+    assert expected == pytest.approx(1e-3 * (0.01 + 0.99 * 0.25))
+    assert saved["optimizer"]["param_groups"][0]["lr"] == pytest.approx(expected)
+    # A later resume without the option keeps the lowered floor.
+    _, _, again = train_deformnet(data, priors, tmp_path / "r.pt", settings=replace(base, steps=4))
+    assert again.lr_floor == 0.01
+
+
+def test_train_deformnet_refuses_a_floor_outside_0_to_1(tiny_scenes, tmp_path):
+    res = run_cli("train", "deformnet", tiny_scenes, "--priors", "models/priors/priors_synth.npy",
+                  "-o", tmp_path / "x.onnx", "--lr-floor", "1.5", "--steps", "1")
+    assert res.exit_code == 2
+    assert "--lr-floor: must be between 0 and 1, got 1.5" in res.stderr
+    assert not (tmp_path / "x.pt").exists()

@@ -167,6 +167,10 @@ def register(app: typer.Typer) -> None:
         steps: int = typer.Option(4000, "--steps", help="Total optimiser steps of the run."),
         batch: int = typer.Option(16, "--batch", help="Instances per step."),
         lr: float = typer.Option(1e-3, "--lr", help="Peak Adam learning rate (cosine decay)."),
+        lr_floor: float | None = typer.Option(
+            None, "--lr-floor", help="End of the cosine as a fraction of the peak, from this "
+            "call on (default: 0.05, or the checkpoint's when resuming; a resumed run may "
+            "lower it to anneal its last steps further)."),
         train_points: int = typer.Option(1024, "--train-points",
                                          help="Observed points per instance during training."),
         max_minutes: float | None = _MAX_MINUTES,
@@ -202,6 +206,8 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
                                  "(--train-points at least 32)")
+            if lr_floor is not None and not 0.0 <= lr_floor <= 1.0:
+                raise InputError("--lr-floor", f"must be between 0 and 1, got {lr_floor}")
             label = _check_precision_and_threads(precision, threads)
             _check_scene_folders(list(data))
             prior_arr = load_priors(priors, LITE_CONFIG.n_cat, LITE_CONFIG.nv_prior)
@@ -223,7 +229,7 @@ def register(app: typer.Typer) -> None:
                     instances, prior_arr, ckpt, settings=settings, cfg=cfg, threads=threads,
                     precision=precision,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say,
-                    saved=saved)
+                    saved=saved, lr_floor=lr_floor)
             say(f"{stop_summary(asdict(state), 'samples')}; checkpoint {ckpt}")
             net.eval()
             report = export_network(

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -202,12 +202,13 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                     settings: TrainSettings, cfg: DeformNetConfig = LITE_CONFIG,
                     crop_size: int = LITE_CROP, threads: int = 0, precision: str = "fp32",
                     save_every_s: float = 300.0, max_seconds: float | None = None, log=None,
-                    saved: dict | None = None) -> tuple[DeformNet, TrainState, TrainSettings]:
+                    saved: dict | None = None, lr_floor: float | None = None,
+                    ) -> tuple[DeformNet, TrainState, TrainSettings]:
     """Train (or resume) until ``settings.steps`` or ``max_seconds`` of this call.
 
     A resumed run keeps the settings saved in its checkpoint except ``steps`` (a larger value
-    continues the run under a new cosine schedule of that length), and logs those of
-    ``settings`` that it does not use.
+    continues the run under a new cosine schedule of that length) and, when given,
+    ``lr_floor``, and logs those of ``settings`` that it does not use.
 
     Args:
         data: instances from :func:`spdpose.train.deformnet_data.build_instances`.
@@ -217,6 +218,9 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         precision: ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
         saved: ``checkpoint`` as the caller loaded it already
             (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once.
+        lr_floor: the end of the cosine as a fraction of the peak, from this call on (a
+            resumed run's last stretch can anneal lower than its checkpoint's floor); saved in
+            the checkpoint. None: ``settings.lr_floor``, or the checkpoint's when resuming.
 
     Returns:
         The network, where the run stands, and the settings it ran with.
@@ -242,7 +246,12 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
     if "settings" in ckpt.saved:
         log_settings_changes(log, ckpt.saved["settings"], asdict(settings), kept=True)
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
-        ckpt.extra["settings"] = asdict(settings)
+    if lr_floor is not None:
+        if lr_floor != settings.lr_floor and log is not None:
+            log(f"learning-rate floor {settings.lr_floor:g} -> {lr_floor:g} of the peak "
+                f"from step {ckpt.state['step']} on")
+        settings = replace(settings, lr_floor=float(lr_floor))
+    ckpt.extra["settings"] = asdict(settings)
     if "grown_from" in ckpt.saved:  # spdpose.train.grow: kept in every later save
         ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
     priors = np.ascontiguousarray(priors, np.float32)
