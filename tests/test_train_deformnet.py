@@ -302,6 +302,14 @@ def test_a_resumed_run_can_lower_its_learning_rate_floor(tiny_scenes, tmp_path):
     # A later resume without the option keeps the lowered floor.
     _, _, again = train_deformnet(data, priors, tmp_path / "r.pt", settings=replace(base, steps=4))
     assert again.lr_floor == 0.01
+    # A floor given again is reported once, as used, not also as a setting the run ignores
+    # (the command's settings carry the default 0.05).
+    logged.clear()
+    _, _, lower = train_deformnet(data, priors, tmp_path / "r.pt", settings=replace(base, steps=5),
+                                  lr_floor=0.005, log=logged.append)
+    assert lower.lr_floor == 0.005
+    assert "learning-rate floor 0.01 -> 0.005 of the peak from step 4 on" in logged
+    assert not any("lr_floor" in line for line in logged), logged
 
 
 def test_train_deformnet_refuses_a_floor_outside_0_to_1(tiny_scenes, tmp_path):

@@ -166,13 +166,14 @@ def settings_changes(saved: dict, given: dict, *, ignore: tuple[str, ...] = ("st
 
 
 def log_settings_changes(log: Callable[[str], None] | None, saved: dict, given: dict, *,
-                         kept: bool) -> None:
+                         kept: bool, ignore: tuple[str, ...] = ("steps",)) -> None:
     """Log the settings of this call that differ from a resumed checkpoint's
-    (:func:`settings_changes`), and which ones the run uses: the checkpoint's (``kept``, the
-    DeformNet trainer) or this call's (the segmenter and classifier trainers). Nothing when none
-    differ or ``log`` is None.
+    (:func:`settings_changes`, leaving out ``ignore``: the settings a resumed run takes from
+    this call whatever ``kept`` says), and which ones the run uses: the checkpoint's (``kept``,
+    the DeformNet trainer) or this call's (the segmenter and classifier trainers). Nothing when
+    none differ or ``log`` is None.
     """
-    changes = settings_changes(saved, given)
+    changes = settings_changes(saved, given, ignore=ignore)
     if not changes or log is None:
         return
     if kept:

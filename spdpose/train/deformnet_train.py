@@ -244,7 +244,10 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                                              "settings": asdict(settings)}, check=same_network,
                       saved=saved)
     if "settings" in ckpt.saved:
-        log_settings_changes(log, ckpt.saved["settings"], asdict(settings), kept=True)
+        # A given lr_floor is used, not kept from the checkpoint: it is logged below instead.
+        taken = ("steps",) if lr_floor is None else ("steps", "lr_floor")
+        log_settings_changes(log, ckpt.saved["settings"], asdict(settings), kept=True,
+                             ignore=taken)
         settings = TrainSettings(**{**ckpt.saved["settings"], "steps": settings.steps})
     if lr_floor is not None:
         if lr_floor != settings.lr_floor and log is not None:
