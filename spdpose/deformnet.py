@@ -150,15 +150,15 @@ def append_nocs_outputs(model: bytes) -> bytes:
 
     Adds ``spdpose_shape = prior + deltas`` and
     ``spdpose_nocs = Softmax(assign_mat, axis=2) @ spdpose_shape`` (:data:`APPENDED_OUTPUTS`)
-    to the graph and keeps its outputs. onnxruntime's fused softmax and product take about a
-    third of numpy's time on the (B, n_pts, nv) logits, which then never leave the session
+    to the graph and keeps its outputs. onnxruntime's fused, multi-threaded softmax and product
+    are faster than numpy's, and the (B, n_pts, nv) logits then never leave the session
     (BENCHMARKS.md, "The softmax in the graph").
 
     The edit is made on the serialised bytes, without parsing them: protobuf merges a repeated
     occurrence of a singular message field into the first, so a second ``ModelProto.graph``
     (field 7) holding only nodes (``GraphProto`` field 1) and outputs (field 12) appends them
-    to the file's graph. (Parsing with the ``onnx`` package would cost more than a second of
-    import time for every command.) A graph without the contract's names fails to load, and
+    to the file's graph. (Parsing with the ``onnx`` package would add its import, about 0.7 s
+    here, to every command.) A graph without the contract's names fails to load, and
     :func:`~spdpose.onnx_session.open_model` then runs the file unedited.
 
     Args:
