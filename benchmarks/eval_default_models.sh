@@ -12,6 +12,8 @@
 #                          and at --score-threshold <thr> (THRESHOLDS, default "default 0.5 0.4")
 #   <run>_<iou>.json       spdpose evaluate, fixed and legacy IoU (fixed: with --errors)
 #   chamfer.json           reconstruction and prior Chamfer distances (the paper's Table 3)
+# and prints the tables of benchmarks/summarize_eval.py (mAP with the mean of the six columns,
+# median errors per category).
 set -euo pipefail
 out=${1:?OUT_DIR}; data=${2:-$out/heldout}
 cd "$(dirname "$0")/.."
@@ -40,27 +42,4 @@ for thr in ${THRESHOLDS:-default 0.5 0.4}; do
   score "seg_$thr"
 done
 echo "end $(date -u +%H:%M:%S)"
-"$bin/python" - "$out" <<'EOF'
-import json, sys
-from pathlib import Path
-out = Path(sys.argv[1])
-keys = ["3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm"]
-print("| run | IoU | " + " | ".join(keys) + " |")
-print("|---|---|" + "---|" * len(keys))
-for f in sorted(out.glob("*_fixed.json")) + sorted(out.glob("*_legacy.json")):
-    run, iou = f.stem.rsplit("_", 1)
-    doc = json.loads(f.read_text())
-    m = doc["mAP"]
-    print(f"| {run} | {iou} | " + " | ".join(f"{m[k]:.1f}" if m.get(k) is not None else "-" for k in keys)
-          + " |")
-cols = ["matched", "iou", "degrees", "shift_cm", "size_ratio", "scale_ratio", "extent_ratio",
-        "volume_off_2x_percent"]
-print("\nmedian errors of the pairs matched at IoU > 0.1 (fixed IoU)")
-print("| run | category | GT | " + " | ".join(cols) + " |")
-print("|---|---|---|" + "---|" * len(cols))
-for f in sorted(out.glob("*_fixed.json")):
-    for cat, row in json.loads(f.read_text()).get("errors", {}).items():
-        cells = ["-" if row[c] is None else (str(row[c]) if c == "matched" else f"{row[c]:.2f}")
-                 for c in cols]
-        print(f"| {f.stem[:-6]} | {cat} | {row['n_gt']} | " + " | ".join(cells) + " |")
-EOF
+"$bin/python" benchmarks/summarize_eval.py "$out"
