@@ -16,9 +16,11 @@ import json
 import sys
 from pathlib import Path
 
+from spdpose.evaluation.report import ERROR_COLUMNS
+
 KEYS = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
-ERROR_COLUMNS = ("matched", "iou", "degrees", "shift_cm", "size_ratio", "scale_ratio",
-                 "extent_ratio", "volume_off_2x_percent")
+#: The keys of ``spdpose evaluate --errors``' rows, in its table's order.
+ERROR_KEYS = tuple(key for key, _, _ in ERROR_COLUMNS)
 
 
 def mean_map(m_ap: dict) -> float | None:
@@ -42,9 +44,10 @@ def _cell(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f}"
 
 
-def map_table(folders: list[Path]) -> list[str]:
-    """Markdown rows: each (run, IoU) of the first folder, once per folder."""
-    docs = [runs(f) for f in folders]
+def map_table(folders: list[Path], docs: list[dict[tuple[str, str], dict]]) -> list[str]:
+    """Markdown rows: each (run, IoU) of the first folder, once per folder (``docs``: their
+    :func:`runs`).
+    """
     lines = ["| folder | run | IoU | " + " | ".join(KEYS) + " | mean | change of the mean |",
              "|---|---|---|" + "---|" * (len(KEYS) + 2)]
     for key in docs[0]:
@@ -62,17 +65,19 @@ def map_table(folders: list[Path]) -> list[str]:
     return lines
 
 
-def error_table(folder: Path) -> list[str]:
-    """Markdown rows of the median errors (``spdpose evaluate --errors``) of one folder."""
+def error_table(folder: Path, docs: dict[tuple[str, str], dict]) -> list[str]:
+    """Markdown rows of the median errors (``spdpose evaluate --errors``) of one folder
+    (``docs``: its :func:`runs`).
+    """
     lines = [f"median errors of the pairs matched at IoU > 0.1 (fixed IoU), {folder.name}",
-             "| run | category | GT | " + " | ".join(ERROR_COLUMNS) + " |",
-             "|---|---|---|" + "---|" * len(ERROR_COLUMNS)]
-    for (run, iou), doc in runs(folder).items():
+             "| run | category | GT | " + " | ".join(ERROR_KEYS) + " |",
+             "|---|---|---|" + "---|" * len(ERROR_KEYS)]
+    for (run, iou), doc in docs.items():
         if iou != "fixed":
             continue
         for cat, row in doc.get("errors", {}).items():
             cells = ["-" if row[c] is None else (str(row[c]) if c == "matched"
-                                                 else f"{row[c]:.2f}") for c in ERROR_COLUMNS]
+                                                 else f"{row[c]:.2f}") for c in ERROR_KEYS]
             lines.append(f"| {run} | {cat} | {row['n_gt']} | " + " | ".join(cells) + " |")
     return lines
 
@@ -82,16 +87,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--no-errors", action="store_true", help="only the mAP table")
     args = parser.parse_args(argv)
-    for folder in args.folders:
-        if not runs(folder):
+    docs = [runs(folder) for folder in args.folders]
+    for folder, found in zip(args.folders, docs, strict=True):
+        if not found:
             print(f"error: {folder}: no <run>_fixed.json or <run>_legacy.json here",
                   file=sys.stderr)
             return 2
-    print("\n".join(map_table(args.folders)))
+    print("\n".join(map_table(args.folders, docs)))
     if not args.no_errors:
-        for folder in args.folders:
+        for folder, found in zip(args.folders, docs, strict=True):
             print()
-            print("\n".join(error_table(folder)))
+            print("\n".join(error_table(folder, found)))
     return 0
 
 
