@@ -10,7 +10,8 @@ original, for instance).
 Stages (ms): ``decode`` (colour and depth PNG reading and checks), ``detect`` (the segmenter, or
 reading the mask and meta files), ``preprocess`` (windows, sampling, colour crops), ``network``
 (one onnxruntime batch per frame, softmax and ``A @ M``), ``fit`` (RANSAC-Umeyama of every
-instance), ``write`` (rendering and writing the JSON and PLY files) and ``frame`` (all of them).
+instance), ``refine`` (the pose refinement after it, :mod:`spdpose.refine`; 0 with ``--refine
+none``), ``write`` (rendering and writing the JSON and PLY files) and ``frame`` (all of them).
 
 The compute bound of a network is its GFLOP per instance (:mod:`spdpose.model_info`) divided by
 the GFLOP/s of a large float32 matrix product measured in the same run, before and after each
@@ -37,7 +38,7 @@ from spdpose.categories import SYMMETRIC
 from spdpose.errors import InputError
 
 BENCH_SCHEMA = "spdpose.bench/1"
-STAGES = ("decode", "detect", "preprocess", "network", "fit", "write", "frame")
+STAGES = ("decode", "detect", "preprocess", "network", "fit", "refine", "write", "frame")
 
 
 @dataclass
@@ -57,6 +58,7 @@ class BenchOptions:
         device: ``cpu`` or ``cuda`` (the DeformNet; a segmenter runs on the CPU).
         warmup: untimed runs of the first frame before timing.
         matmul_size: side of the square float32 matrix product that measures GFLOP/s.
+        refine: the pose refinement, as ``predict --refine`` (None: the library's default).
     """
 
     frames: int = 20
@@ -68,6 +70,7 @@ class BenchOptions:
     device: str = "cpu"
     warmup: int = 1
     matmul_size: int = 2048
+    refine: str | None = None
 
 
 @dataclass
@@ -236,7 +239,8 @@ def _run_model(model: Path, files: list, intrinsics, options: BenchOptions, scra
     out_options = OutputOptions(ply=True, overlay=False)
     with RssSampler() as rss:
         t0 = time.perf_counter()
-        predictor = Predictor(model, threads=options.threads, device=options.device)
+        predictor = Predictor(model, threads=options.threads, device=options.device,
+                              refine=options.refine)
         segmenter = (_open_segmenter(options.segmenter, options.threads)
                      if options.segmenter is not None else None)
         if segmenter is not None:  # detections from the segmenter, not from the mask files
@@ -254,7 +258,8 @@ def _run_model(model: Path, files: list, intrinsics, options: BenchOptions, scra
             render_ms = max(0.0, 1e3 * (t_pred - t) - tm["total"])
             stages = {"decode": tm["read"], "detect": tm["detect"],
                       "preprocess": tm.get("preprocess", 0.0), "network": tm.get("network", 0.0),
-                      "fit": tm.get("fit", 0.0), "write": render_ms + 1e3 * (t_end - t_pred),
+                      "fit": tm.get("fit", 0.0), "refine": tm.get("refine", 0.0),
+                      "write": render_ms + 1e3 * (t_end - t_pred),
                       "frame": 1e3 * (t_end - t)}
             fitted = [o for o in result.objects if o.status != "too_few_points"]
             return _FrameRow(stages, len(fitted), len(fitted), result)
@@ -312,11 +317,12 @@ def _model_summary(run: _ModelRun, gflop: float | None, rate: float, n_frames: i
     net_inst = [r.stages["network"] / r.n_network for r in run.rows if r.n_network]
     fit_inst = [r.stages["fit"] / r.n_fitted for r in run.rows if r.n_fitted]
     pre_inst = [r.stages["preprocess"] / r.n_network for r in run.rows if r.n_network]
+    refine_inst = [r.stages["refine"] / r.n_fitted for r in run.rows if r.n_fitted]
     frame = stages["frame"]["median"]
     bound = gflop / rate * 1e3 if gflop else None
     net_med = spread(net_inst)["median"]
     total = sum(r.stages["frame"] for r in run.rows)
-    pre_fit = sum(r.stages["preprocess"] + r.stages["fit"] for r in run.rows)
+    pre_fit = sum(r.stages["preprocess"] + r.stages["fit"] + r.stages["refine"] for r in run.rows)
     n_inst = sum(r.n_network for r in run.rows)
     return {
         "model": run.path.name,
@@ -332,12 +338,13 @@ def _model_summary(run: _ModelRun, gflop: float | None, rate: float, n_frames: i
         "compute_bound_ms_per_instance": float(f"{bound:.4g}") if bound else None,
         "network_over_bound": round(net_med / bound, 3) if bound and net_med else None,
         "ransac_ms_per_instance": spread(fit_inst)["median"],
+        "refine_ms_per_instance": spread(refine_inst)["median"],
         "preprocess_ms_per_instance": spread(pre_inst)["median"],
         "preprocess_and_fit_share": round(pre_fit / total, 4) if total else None,
         "peak_rss_mb": round(run.peak_rss_mb, 1),
         "stages_ms": stages,
         "per_instance_ms": {"network": spread(net_inst), "fit": spread(fit_inst),
-                            "preprocess": spread(pre_inst)},
+                            "refine": spread(refine_inst), "preprocess": spread(pre_inst)},
     }
 
 

@@ -24,6 +24,13 @@ from spdpose.errors import InputError
 from spdpose.images import DepthImage, read_depth, read_rgb
 from spdpose.outputs import frame_stem
 from spdpose.preprocess import MIN_POINTS, first_occurrences, prepare_instance
+from spdpose.refine import (
+    REFINE_NONE,
+    RefineSettings,
+    instance_points,
+    refine_pose,
+    refine_settings,
+)
 from spdpose.results import (
     STATUS_FIT_FAILED,
     STATUS_OK,
@@ -99,15 +106,20 @@ class Predictor:
         threads: onnxruntime intra-op threads (0: all cores).
         max_window: cap of the square crop window, px (reference: 440).
         device: where the network runs: ``cpu`` or ``cuda`` (the onnxruntime-gpu package).
+        refine: the pose refinement after RANSAC-Umeyama (:mod:`spdpose.refine`): a method name
+            (``none``: the paper's pipeline; ``icp``; ``icp-scale``) or its settings; None:
+            :data:`spdpose.refine.DEFAULT_REFINE`.
     """
 
     def __init__(self, model: str | Path | DeformNetSession | None = None, *, threads: int = 0,
-                 max_window: int = 440, device: str = "cpu"):
+                 max_window: int = 440, device: str = "cpu",
+                 refine: str | RefineSettings | None = None):
         if model is None or isinstance(model, DeformNetSession):
             self.session = model
         else:
             self.session = DeformNetSession(model, threads=threads, device=device)
         self.max_window = int(max_window)
+        self.refine = refine_settings(refine)
         self._software = _software()
         #: ``with predictor.serial_blas():`` keeps numpy's BLAS on one thread (see
         #: spdpose.blas_threads); predict() and spdpose.jobs.predict_files() use it.
@@ -122,7 +134,8 @@ class Predictor:
         return FrameResult(stem=stem, inputs=paths, width=frame.width, height=frame.height,
                            intrinsics=frame.intrinsics.to_dict(),
                            intrinsics_source=frame.intrinsics_source, model=model, seed=int(seed),
-                           timings_ms={}, warnings=list(frame.warnings), software=self._software)
+                           timings_ms={}, warnings=list(frame.warnings), software=self._software,
+                           refine=self.refine.method if self.refine else REFINE_NONE)
 
     def predict(self, frame: Frame, detections: list[Detection], *, seed: int = 0,
                 nocs_map: np.ndarray | None = None, inputs: dict | None = None) -> FrameResult:
@@ -220,8 +233,21 @@ class Predictor:
             doc.objects.append(_fitted_object(det, inst.n_valid, fits[i],
                                               2.0 * np.abs(shape).max(axis=0), shape))
         t3 = time.perf_counter()
+        if self.refine is not None:
+            for i, obj in zip(range(len(detections)), doc.objects, strict=True):
+                if obj.status != STATUS_OK:
+                    continue
+                points = instance_points(detections[i].mask, frame.depth.metres, frame.intrinsics,
+                                         erode_px=self.refine.erode_px,
+                                         window=prepared[i].window)
+                _apply_refinement(obj, refine_pose(points, obj.shape, fits[i].transform,
+                                                   frame.depth.metres, frame.intrinsics,
+                                                   self.refine, rng))
+        t4 = time.perf_counter()
         doc.timings_ms.update(preprocess=1e3 * (t1 - t0), network=1e3 * (t2 - t1),
                               fit=1e3 * (t3 - t2))
+        if self.refine is not None:
+            doc.timings_ms["refine"] = 1e3 * (t4 - t3)
 
     def _predict_nocs_map(self, frame: Frame, detections: list[Detection], nocs_map: np.ndarray,
                           rng: np.random.Generator, doc: FrameResult) -> None:
@@ -243,6 +269,13 @@ class Predictor:
             else:
                 doc.objects.append(_fitted_object(det, n_points, next(fits), nocs_size, None))
         doc.timings_ms.update(fit=1e3 * (time.perf_counter() - t0))
+
+
+def _apply_refinement(obj: ObjectResult, refinement) -> None:
+    obj.refinement = refinement.to_dict()
+    if refinement.accepted:
+        t = refinement.transform
+        obj.rotation, obj.translation, obj.scale = t.rotation, t.translation, t.scale
 
 
 def _box_xyxy(det: Detection) -> tuple[int, int, int, int]:

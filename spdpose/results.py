@@ -36,6 +36,8 @@ class ObjectResult:
         inlier_ratio: RANSAC inlier fraction, None when no fit ran.
         shape: (nv, 3) float32 reconstruction in NOCS units, None when there is none.
         reconstruction: path of the written PLY, None when none was written.
+        refinement: what the pose refinement did (:meth:`spdpose.refine.Refinement.to_dict`);
+            None when it did not run (``--refine none``, no reconstruction, or no fit).
     """
 
     instance_id: int
@@ -52,6 +54,7 @@ class ObjectResult:
     inlier_ratio: float | None = None
     shape: np.ndarray | None = None
     reconstruction: str | None = None
+    refinement: dict | None = None
 
     @property
     def size(self) -> np.ndarray:
@@ -87,6 +90,7 @@ class ObjectResult:
             "quaternion": matrix_to_quaternion(self.rotation).tolist(),
             "inlier_ratio": None if self.inlier_ratio is None else float(self.inlier_ratio),
             "reconstruction": self.reconstruction,
+            "refinement": self.refinement,
         }
 
 
@@ -105,6 +109,8 @@ class FrameResult:
         timings_ms: milliseconds per stage; None when timings are switched off.
         warnings: problems that did not stop the run.
         objects: one entry per detection, in detection order.
+        software: versions of the software that produced the document.
+        refine: the pose refinement that ran (``none``: the paper's pipeline).
     """
 
     stem: str
@@ -119,6 +125,7 @@ class FrameResult:
     warnings: list[str] = field(default_factory=list)
     objects: list[ObjectResult] = field(default_factory=list)
     software: dict = field(default_factory=dict)
+    refine: str = "none"
 
     def to_dict(self) -> dict:
         """The frame's JSON document."""
@@ -131,6 +138,7 @@ class FrameResult:
             "model": self.model,
             "software": self.software,
             "seed": self.seed,
+            "refine": self.refine,
             "timings_ms": self.timings_ms,
             "warnings": list(self.warnings),
             "objects": [o.to_dict() for o in self.objects],

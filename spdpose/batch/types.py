@@ -88,6 +88,7 @@ class WorkConfig:
         score_threshold, max_objects: detection filtering, as in ``predict`` (None: the
             segmenter's own default threshold).
         device: where the DeformNet runs (``cpu``, ``cuda``), as ``predict --device``.
+        refine: the pose refinement, as ``predict --refine`` (None: the library's default).
     """
 
     model: str | None
@@ -106,6 +107,7 @@ class WorkConfig:
     score_threshold: float | None = None
     max_objects: int | None = None
     device: str = "cpu"
+    refine: str | None = None
 
 
 @dataclass

@@ -60,7 +60,7 @@ class FrameWorker:
         self.threads = config.threads if threads is None else threads
         model = None if config.nocs_maps else config.model
         self.predictor = Predictor(model, threads=self.threads, max_window=config.max_window,
-                                   device=config.device)
+                                   device=config.device, refine=config.refine)
         self.segmenter = (open_segmenter(config.segmenter, threads=self.threads)
                           if config.segmenter is not None else None)
         self.options = OutputOptions(ply=config.ply and config.out_dir is not None,

@@ -19,6 +19,7 @@ from spdpose.commands.common import (
     user_errors,
 )
 from spdpose.errors import InputError
+from spdpose.refine import refine_settings
 
 
 def _tasks(source: str, pattern: str | None, out_dir: Path | None, console):
@@ -99,6 +100,7 @@ def register(app: typer.Typer) -> None:
             0, "--threads", help="Network threads per worker (0: the cores shared out)."),
         device: str = common.DEVICE_OPTION,
         max_window: int = common.MAX_WINDOW_OPTION,
+        refine: str | None = common.REFINE_OPTION,
         timings: bool = common.TIMINGS_OPTION,
         workers: int = typer.Option(
             1, "--workers", "-j", help="Worker processes (local) or actors (ray); 1: in-process."),
@@ -122,6 +124,7 @@ def register(app: typer.Typer) -> None:
             model = deformnet_or_default(model, nocs_maps, "--nocs-maps")
             check_output_and_detection_options(ply_frame, score_threshold, max_objects)
             check_sampling_options(seed, max_window)
+            refine_settings(refine)  # an unknown method is a usage error before any frame
             if workers < 1:
                 raise InputError("--workers", f"must be at least 1, got {workers}")
             if engine not in ("local", "ray"):
@@ -153,7 +156,8 @@ def register(app: typer.Typer) -> None:
                 max_window=max_window, ply=ply, ply_frame=ply_frame, overlay=overlay,
                 timings=timings, out_dir=str(out_dir) if out_dir is not None else None,
                 segmenter=str(segmenter) if segmenter is not None else None,
-                score_threshold=score_threshold, max_objects=max_objects, device=device)
+                score_threshold=score_threshold, max_objects=max_objects, device=device,
+                refine=refine)
             tasks, total = _tasks(source, pattern, out_dir, console)
             journal = Journal(out_dir, resume=resume) if out_dir is not None else None
             if journal is not None and (journal.repaired or journal.partial_removed):

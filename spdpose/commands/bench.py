@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
+from spdpose.commands import common
 from spdpose.commands.common import stderr_console, user_errors
 
 
@@ -31,6 +32,7 @@ def _print(console, doc: dict) -> None:
         ratio = model["network_over_bound"]
         net = model["network_ms_per_instance"]
         fit = model["ransac_ms_per_instance"]
+        refine = model.get("refine_ms_per_instance")
         share = model["preprocess_and_fit_share"]
         console.print(
             "per instance: network "
@@ -38,7 +40,9 @@ def _print(console, doc: dict) -> None:
             + (f" (compute bound {bound:.1f} ms at {model['gflop_per_instance']:.2f} GFLOP, "
                f"x{ratio:.2f})" if bound and ratio else "")
             + (f", RANSAC-Umeyama {fit:.3f} ms" if fit is not None else "")
-            + (f"; pre-processing + fitting {100 * share:.1f} % of frame time" if share else "")
+            + (f", refinement {refine:.3f} ms" if refine else "")
+            + (f"; pre-processing, fitting and refinement {100 * share:.1f} % of frame time"
+               if share else "")
             + f"; {model['frames_per_second']:.2f} frames/s; peak RSS "
             f"{model['peak_rss_mb']:.0f} MiB", markup=False)
         cmp = model.get("answers_vs_first")
@@ -73,6 +77,7 @@ def register(app: typer.Typer) -> None:
         threads: int = typer.Option(0, "--threads", help="Network threads (0: all cores)."),
         device: str = typer.Option("cpu", "--device", help="cpu or cuda (onnxruntime-gpu)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the scenes and predictions."),
+        refine: str | None = common.REFINE_OPTION,
         json_path: Path | None = typer.Option(
             None, "--json", help="Write the figures to this JSON file."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No table on stderr."),
@@ -98,7 +103,7 @@ def register(app: typer.Typer) -> None:
                     raise InputError(seg, "segmenter file not found")
             options = BenchOptions(frames=frames, objects=objects or None, seed=seed,
                                    threads=threads, segmenter=seg, frames_dir=frames_dir,
-                                   device=device)
+                                   device=device, refine=refine)
             doc = run_bench(models, options,
                             progress=lambda msg: console.print(msg, markup=False))
             if json_path is not None:

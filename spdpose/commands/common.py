@@ -109,6 +109,11 @@ DEVICE_OPTION = typer.Option(
     "onnxruntime-gpu package).")
 MAX_WINDOW_OPTION = typer.Option(
     440, "--max-window", help="Cap of the square crop window, px (reference: 440).")
+REFINE_OPTION = typer.Option(
+    None, "--refine", help="Pose refinement after RANSAC-Umeyama: icp (default: rigid ICP of "
+    "the observed points to the reconstruction, kept only where it fits better), icp-scale "
+    "(the scale free too) or none (the paper's pipeline; published numbers need it). See "
+    "docs/refine.md.")
 TIMINGS_OPTION = typer.Option(
     True, "--timings/--no-timings",
     help="Record per-stage times; --no-timings makes the JSON byte-identical across runs.")

@@ -19,6 +19,7 @@ from spdpose.commands.common import (
     user_errors,
 )
 from spdpose.errors import InputError
+from spdpose.refine import refine_settings
 
 
 def _print_table(console, result) -> None:
@@ -87,6 +88,7 @@ def register(app: typer.Typer) -> None:
         threads: int = typer.Option(0, "--threads", help="Network threads (0: all cores)."),
         device: str = common.DEVICE_OPTION,
         max_window: int = common.MAX_WINDOW_OPTION,
+        refine: str | None = common.REFINE_OPTION,
         timings: bool = common.TIMINGS_OPTION,
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
     ) -> None:
@@ -101,6 +103,7 @@ def register(app: typer.Typer) -> None:
             model = deformnet_or_default(model, nocs_map is not None, "--nocs-map FILE")
             check_output_and_detection_options(ply_frame, score_threshold, max_objects)
             check_sampling_options(seed, max_window)
+            refine_settings(refine)  # an unknown method is a usage error before anything runs
             to_folder = output not in (None, "-")
             if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")
@@ -120,7 +123,8 @@ def register(app: typer.Typer) -> None:
                                   markup=False)
             intr, source = resolve_intrinsics(rgb, intrinsics, camera, fx, fy, cx, cy)
             t0 = time.perf_counter()
-            predictor = Predictor(model, threads=threads, max_window=max_window, device=device)
+            predictor = Predictor(model, threads=threads, max_window=max_window, device=device,
+                                  refine=refine)
             seg = open_segmenter(segmenter, threads=threads) if segmenter is not None else None
             load_ms = 1e3 * (time.perf_counter() - t0)
             options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
