@@ -4,7 +4,8 @@
 #
 #   benchmarks/eval_default_models.sh OUT_DIR [HELDOUT_DIR]
 #
-# MODEL and SEGMENTER (environment) replace the bundled files. HELDOUT_DIR defaults to
+# MODEL and SEGMENTER (environment) replace the bundled files; REFINE (default: the library's,
+# icp) is passed as --refine (none: the paper's pipeline). HELDOUT_DIR defaults to
 # OUT_DIR/heldout, made with a seed the training never saw (99; the bundled models were trained
 # on seeds from 11 up, see the model card). Writes, under OUT_DIR:
 #   gt_masks/              predictions with the ground-truth masks (PLY in the NOCS frame)
@@ -20,6 +21,7 @@ cd "$(dirname "$0")/.."
 bin=.venv/bin
 model=${MODEL:-spdpose/models/deformnet_lite.onnx}
 seg=${SEGMENTER:-spdpose/models/segmenter_lite.onnx}
+refine=(); [ -n "${REFINE:-}" ] && refine=(--refine "$REFINE")
 mkdir -p "$out"
 [ -d "$data" ] || "$bin/spdpose" synth scenes "$data" --frames 200 --seed 99 --model-points 1024 -q
 
@@ -29,7 +31,7 @@ score() {  # score RUN: evaluate OUT/RUN with both IoU routines
 }
 
 echo "start $(date -u +%H:%M:%S) load $(cut -d' ' -f1-3 /proc/loadavg)"
-"$bin/spdpose" batch "$data" -o "$out/gt_masks" -m "$model" --ply -q
+"$bin/spdpose" batch "$data" -o "$out/gt_masks" -m "$model" "${refine[@]}" --ply -q
 score gt_masks
 "$bin/python" benchmarks/eval_reconstruction.py "$out/gt_masks" "$data" --model "$model" \
   --json "$out/chamfer.json"
@@ -38,7 +40,7 @@ score gt_masks
 for thr in ${THRESHOLDS:-default 0.5 0.4}; do
   if [ "$thr" = default ]; then flag=(); else flag=(--score-threshold "$thr"); fi
   "$bin/spdpose" batch "$data" -o "$out/seg_$thr" -m "$model" --segmenter "$seg" \
-    "${flag[@]}" --no-ply -q
+    "${flag[@]}" "${refine[@]}" --no-ply -q
   score "seg_$thr"
 done
 echo "end $(date -u +%H:%M:%S)"
