@@ -62,7 +62,9 @@ class RefineSettings:
         method: ``icp`` (rigid) or ``icp-scale`` (the scale free as well).
         stages: correspondence distances, coarse to fine, as fractions of the posed box diagonal.
         floors_m: the smallest distance of each stage, m (depth noise of real sensors).
-        max_iterations: ICP iterations per stage (Open3D stops earlier when it converges).
+        max_iterations: ICP iterations of the last stage (Open3D stops earlier when it
+            converges).
+        coarse_iterations: ICP iterations of each earlier stage.
         erode_px: mask erosion before the points are taken, px.
         voxel_fraction: voxel of the point down-sampling, fraction of the box diagonal.
         pre_voxel_factor: at most this many times ``max_points`` points go into the voxels
@@ -81,6 +83,7 @@ class RefineSettings:
     stages: tuple[float, ...] = (0.08, 0.03)
     floors_m: tuple[float, ...] = (0.012, 0.006)
     max_iterations: int = 20
+    coarse_iterations: int = 20
     erode_px: int = 1
     voxel_fraction: float = 0.02
     pre_voxel_factor: int = 3
@@ -325,14 +328,15 @@ def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
         points, posed, np.eye(4), reg.evaluate_registration(cloud, target, tau, np.eye(4)), tau)
     with_scale = settings.method == REFINE_ICP_SCALE
     estimation = reg.TransformationEstimationPointToPoint(with_scaling=with_scale)
-    criteria = reg.ICPConvergenceCriteria(max_iteration=settings.max_iterations)
     step = np.eye(4)
     for k, distance in enumerate(distances):
-        source = cloud if k == len(distances) - 1 else coarse
-        icp = reg.registration_icp(source, target, distance, step, estimation, criteria)
+        last = k == len(distances) - 1
+        iterations = settings.max_iterations if last else settings.coarse_iterations
+        criteria = reg.ICPConvergenceCriteria(max_iteration=iterations)
+        icp = reg.registration_icp(cloud if last else coarse, target, distance, step, estimation,
+                                   criteria)
         step = np.asarray(icp.transformation)
-        result.stages.append({"distance_m": float(distance),
-                              "max_iterations": int(settings.max_iterations),
+        result.stages.append({"distance_m": float(distance), "max_iterations": int(iterations),
                               "fitness": float(icp.fitness)})
     # One last step on the last correspondences, in numpy: it makes the answer independent of
     # the order of Open3D's parallel sums (and so of the thread count) to the last bit.
