@@ -19,21 +19,28 @@ import numpy as np
 
 from spdpose.errors import InputError
 
-#: (module, name) pairs a pickle may refer to. numpy moved ``core`` to ``_core`` in 2.0; both
-#: spellings are accepted and resolved against the installed numpy.
+#: The numpy functions a pickle may call, by the module names real numpy versions write for
+#: them: ``numpy.core.multiarray`` (before 1.16), ``numpy.core._multiarray_umath`` (1.16-1.26:
+#: the C functions' own module), ``numpy._core.multiarray`` or ``numpy._core._multiarray_umath``
+#: (2.x), and ``numeric`` in either package for protocol 5's ``_frombuffer``. Each spelling is
+#: resolved against the installed numpy: the name says which function, not where it lives now.
 _NUMPY_CORE = {
-    ("multiarray", "_reconstruct"),
-    ("multiarray", "scalar"),
-    ("numeric", "_frombuffer"),
+    f"{package}.{module}": names
+    for package in ("numpy.core", "numpy._core")
+    for module, names in (("multiarray", {"_reconstruct", "scalar"}),
+                          ("_multiarray_umath", {"_reconstruct", "scalar"}),
+                          ("numeric", {"_frombuffer"}))
 }
 _NUMPY_TOP = {"ndarray", "dtype"}
 _BUILTINS = {"set", "frozenset", "list", "dict", "tuple", "bytes", "bytearray", "complex", "slice"}
 
 
-def _numpy_core(submodule: str, name: str) -> object:
+def _numpy_core(name: str) -> object:
+    """The installed numpy's ``_reconstruct``, ``scalar`` or ``_frombuffer``."""
     import importlib
 
-    for base in ("numpy._core", "numpy.core"):
+    submodule = "numeric" if name == "_frombuffer" else "multiarray"
+    for base in ("numpy._core", "numpy.core"):  # numpy.core warns on import in numpy 2
         try:
             module = importlib.import_module(f"{base}.{submodule}")
         except ImportError:
@@ -86,12 +93,9 @@ class RestrictedUnpickler(pickle.Unpickler):
 
     def find_class(self, module: str, name: str) -> object:
         """Resolve an allowed global; refuse every other one."""
-        if module in ("numpy.core.multiarray", "numpy._core.multiarray", "numpy.core.numeric",
-                      "numpy._core.numeric"):
-            sub = module.rsplit(".", 1)[1]
-            if (sub, name) in _NUMPY_CORE:
-                found = _numpy_core(sub, name)
-                return _reconstruct_empty(self._source, found) if name == "_reconstruct" else found
+        if name in _NUMPY_CORE.get(module, ()):
+            found = _numpy_core(name)
+            return _reconstruct_empty(self._source, found) if name == "_reconstruct" else found
         elif module == "numpy" and name in _NUMPY_TOP:
             return getattr(np, name)
         elif module in ("builtins", "__builtin__") and name in _BUILTINS:

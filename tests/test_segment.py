@@ -12,6 +12,7 @@ from spdpose.preprocess import mask_bbox
 from spdpose.segment import OnnxSegmenter, load_detections, rle_decode, rle_encode
 
 from .cli_runner import run_cli
+from .conftest import shared_data
 
 
 def test_rle_round_trip_and_hand_example():
@@ -85,6 +86,25 @@ def test_detections_pickle_and_json(box_scene, tmp_path):
                   "--nocs-map", box_scene["coord"], "-o", "-", "--score-threshold", "0.3")
     assert res.exit_code == 0, res.stderr
     assert [o["category"] for o in json.loads(res.stdout)["objects"]] == ["laptop", "mug"]
+
+
+def test_the_reference_mask_rcnn_detections_drive_predict():
+    """SPD's published detections (a numpy 1.x pickle) on their REAL275 frame: every object is
+    placed where the frame's ground truth has one of them.
+    """
+    folder = shared_data("real", "real275-scene5-0001")
+    res = run_cli("predict", folder / "0001_color.png", folder / "0001_depth.png", "--camera",
+                  "real275", "--detections", folder / "0001_mrcnn.pkl", "-o", "-")
+    assert res.exit_code == 0, res.stderr
+    objects = json.loads(res.stdout)["objects"]
+    # rois, class ids 4 2 3 3 and scores > 0.99 as the pickle holds them
+    assert [o["category"] for o in objects] == ["can", "bowl", "camera", "camera"]
+    assert objects[1]["bbox"] == [333, 241, 408, 292]  # x1 y1 x2 y2 of roi (241, 333, 292, 408)
+    assert all(o["status"] == "ok" for o in objects)
+    truth = np.array([[0.088, 0.048, 1.130], [-0.196, -0.038, 1.304], [0.435, -0.111, 1.305],
+                      [-0.081, -0.089, 1.349], [0.202, -0.139, 1.356], [-0.475, 0.032, 1.138]])
+    for o in objects:  # the label pickle's translations (m); detection 1 is the bottle at row 3
+        assert np.linalg.norm(truth - o["translation"], axis=1).min() < 0.04, o
 
 
 class _Evil:
