@@ -57,14 +57,15 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Export a DeformNet checkpoint (official or spdpose's) with its priors.
 
-        The file is then verified: onnxruntime must match PyTorch within 1e-4.
+        Then verified: each onnxruntime output within 1e-4 + 1e-5 x its largest |value| of PyTorch's.
         """
         console = stderr_console()
         with user_errors(console):
             from spdpose.train import require_torch
 
             require_torch()
-            from spdpose.train.export import VERIFY_TOLERANCE, export_checkpoint
+            from spdpose.train.export import VERIFY_ATOL, export_checkpoint
+            from spdpose.train.onnx_export import VERIFY_RTOL
 
             if quantize is not None and quantize != "int8":
                 raise InputError("--quantize", f"only 'int8' is supported, got {quantize!r}")
@@ -74,7 +75,8 @@ def register(app: typer.Typer) -> None:
             console.print(
                 f"wrote {report.path} ({report.n_params / 1e6:.2f} M parameters); "
                 f"max |PyTorch - onnxruntime|: assignment {report.max_abs_diff_assign:.2e}, "
-                f"deformation {report.max_abs_diff_deltas:.2e} (limit {VERIFY_TOLERANCE:g})",
+                f"deformation {report.max_abs_diff_deltas:.2e} (limit {VERIFY_ATOL:g} + "
+                f"{VERIFY_RTOL:g} x the output's largest |value|)",
                 markup=False)
             if quantize is not None:
                 _quantize(console, report.path,

@@ -183,6 +183,8 @@ def register(app: typer.Typer) -> None:
         """The light DeformNet, trained with the paper's four losses on synthetic scenes.
 
         About 1 GFLOP per instance as exported; resumable; the ONNX file holds the priors.
+
+        Verified: each onnxruntime output within 1e-4 + 1e-5 x its largest |value| of PyTorch's.
         """
         console = stderr_console()
         with user_errors(console):
@@ -351,6 +353,8 @@ def register(app: typer.Typer) -> None:
         """The light RGB-D segmenter, trained on synthetic scenes and exported to ONNX.
 
         It predicts categories and instance boundaries per pixel at half resolution.
+
+        Verified: each onnxruntime output within 1e-3 + 1e-5 x its largest |value| of PyTorch's.
         """
         console = stderr_console()
         with user_errors(console):
@@ -430,6 +434,8 @@ def register(app: typer.Typer) -> None:
         """The light instance classifier, trained on synthetic scenes and exported to ONNX.
 
         Each instance the segmenter finds gets its category from its crop, silhouette, depth, extent.
+
+        Verified: onnxruntime's logits within 1e-3 + 1e-5 x their largest |value| of PyTorch's.
         """
         console = stderr_console()
         with user_errors(console):

@@ -19,8 +19,9 @@ from spdpose.errors import InputError
 from spdpose.images import load_npy
 from spdpose.train import require_torch
 
-#: Largest allowed difference between PyTorch and onnxruntime outputs after export.
-VERIFY_TOLERANCE = 1e-4
+#: The DeformNet export's absolute term of the verification criterion (with the relative term
+#: ``spdpose.train.onnx_export.VERIFY_RTOL`` times each output's largest magnitude).
+VERIFY_ATOL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,8 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
                    description: str = "", opset: int = 17,
                    extra_metadata: dict[str, str] | None = None) -> ExportReport:
     """Export a DeformNet module, add the contract metadata, verify against PyTorch, and move
-    the file into place only when it passes (|difference| <= VERIFY_TOLERANCE).
+    the file into place only when it passes (per output, max |difference| <= VERIFY_ATOL +
+    VERIFY_RTOL x the output's largest |value|).
     """
     require_torch()
     from spdpose.train.onnx_export import export_verified
@@ -169,7 +171,7 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
         random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1),
         input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
         dynamic_axes={k: {0: "B"} for k in (*INPUT_NAMES, *OUTPUT_NAMES)}, metadata=meta,
-        opset=opset, tolerance=VERIFY_TOLERANCE, reference=literal)
+        opset=opset, atol=VERIFY_ATOL, reference=literal)
     n_params = sum(int(p.numel()) for p in net.parameters())
     return ExportReport(out, diff_a, diff_d, n_params)
 

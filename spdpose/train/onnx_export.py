@@ -16,14 +16,24 @@ import torch
 from spdpose.errors import InputError
 from spdpose.outputs import umask_mode
 
-#: Largest difference between onnxruntime and PyTorch that a verified export allows.
-VERIFY_TOLERANCE = 1e-3
+#: A verified export's criterion, per output: max |onnxruntime - PyTorch| <= atol + rtol * the
+#: output's largest |PyTorch value|. float32 rounding differs between the two runtimes in
+#: proportion to the values (about 1e-6 relative where a He-initialised DeformNet's outputs
+#: reach 150), so a fixed bound alone refuses correct exports of large-activation networks;
+#: a wrong graph (a lost branch, a wrong row, a wrong resize) is off by far more than 1e-5.
+VERIFY_ATOL = 1e-3
+VERIFY_RTOL = 1e-5
+
+
+def verify_limit(reference: np.ndarray, atol: float, rtol: float = VERIFY_RTOL) -> float:
+    """The largest |onnxruntime - PyTorch| a verified export allows for one output."""
+    return atol + rtol * (float(np.abs(reference).max()) if reference.size else 0.0)
 
 
 def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, ...],
                     check: tuple[np.ndarray, ...], *, input_names: list[str],
                     output_names: list[str], dynamic_axes: dict, metadata: dict[str, str],
-                    opset: int = 17, tolerance: float = VERIFY_TOLERANCE,
+                    opset: int = 17, atol: float = VERIFY_ATOL, rtol: float = VERIFY_RTOL,
                     reference: Callable[..., tuple[torch.Tensor, ...]] | None = None
                     ) -> tuple[float, ...]:
     """Trace ``net`` on ``example``, write ``metadata`` into the file, compare onnxruntime with
@@ -35,7 +45,8 @@ def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, 
             itself); a graph-level saving is verified against the literal network this way.
 
     Raises:
-        InputError: an output differs by more than ``tolerance`` (nothing is written).
+        InputError: an output differs by more than :func:`verify_limit` allows (nothing is
+            written).
     """
     import onnx
     import onnxruntime as ort
@@ -63,13 +74,21 @@ def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, 
         ref = [t.numpy() for t in (ref if isinstance(ref, tuple | list) else (ref,))]
         sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
         got = sess.run(output_names, dict(zip(input_names, check, strict=True)))
-        diffs = tuple(float(np.abs(a - b).max()) for a, b in zip(got, ref, strict=True))
-        if max(diffs) > tolerance:
-            raise InputError(out, f"verification failed: onnxruntime differs from PyTorch by "
-                             f"{max(diffs):.3g} (> {tolerance:g})")
+        diffs = []
+        for name, a, b in zip(output_names, got, ref, strict=True):
+            if a.shape != b.shape:
+                raise InputError(out, f"verification failed: onnxruntime's {name} has shape "
+                                 f"{a.shape}, PyTorch's {b.shape}")
+            diff = float(np.abs(a - b).max()) if b.size else 0.0
+            limit = verify_limit(b, atol, rtol)
+            if not diff <= limit:  # NaN fails too
+                raise InputError(out, f"verification failed: onnxruntime differs from PyTorch "
+                                 f"by {diff:.3g} in {name} (limit {limit:.3g} = {atol:g} + "
+                                 f"{rtol:g} x its largest |value|, {(limit - atol) / rtol:.3g})")
+            diffs.append(diff)
         out.parent.mkdir(parents=True, exist_ok=True)
         os.chmod(tmp, umask_mode())
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-    return diffs
+    return tuple(diffs)
