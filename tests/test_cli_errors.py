@@ -155,3 +155,31 @@ def test_input_errors_survive_pickling_with_their_fields():
     assert str(err) == "scenes/0001_depth.png: no valid pixels"
     bare = pickle.loads(pickle.dumps(InputError(None, "--steps must be positive")))
     assert bare.source is None and str(bare) == "--steps must be positive"
+
+
+def test_log_lines_stay_whole_off_a_terminal(box_scene, tmp_path):
+    """stderr captured (a file or pipe, as in a redirected log): a message with a path of 200
+    characters is still one line, not cut at 80 columns.
+    """
+    out = tmp_path / ("d" * 200) / "out"
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--nocs-map",
+                  box_scene["coord"], "-o", out, "--no-ply")
+    assert res.exit_code == 0, res.stderr
+    assert f"wrote 1 file(s) to {out}" in res.stderr.splitlines()
+
+
+def test_tables_keep_their_layout_off_a_terminal(capsys):
+    from rich.table import Table
+
+    from spdpose.commands.common import stderr_console
+
+    console = stderr_console()
+    assert not console.is_terminal
+    width = console.width  # 80 off a terminal, unless COLUMNS says otherwise
+    table = Table("word")
+    table.add_row(" ".join(["word"] * width))  # 5 x width characters: wrapped inside its cell
+    console.print(table)
+    console.print("x" * (width + 70))
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[-1] == "x" * (width + 70)
+    assert len(lines) > 8 and max(len(line) for line in lines[:-1]) == width

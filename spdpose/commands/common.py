@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -15,9 +16,27 @@ from rich.text import Text
 from spdpose.errors import SpdposeError
 
 
+class _LogConsole(Console):
+    """A Console whose messages stay one line each when its file is not a terminal.
+
+    Off a terminal Rich lays everything out for 80 columns, so a message with a long path was
+    split over two lines of a redirected log, where grep and readers of the log expect one.
+    Text (a ``str`` or ``Text``) is printed soft-wrapped there; tables and other renderables
+    keep their layout.
+    """
+
+    def print(self, *objects: Any, soft_wrap: bool | None = None, **kwargs: Any) -> None:  # noqa: D102
+        if (soft_wrap is None and objects and not self.is_terminal
+                and all(isinstance(o, str | Text) for o in objects)):
+            soft_wrap = True
+        super().print(*objects, soft_wrap=soft_wrap, **kwargs)
+
+
 def stderr_console(quiet: bool = False) -> Console:
-    """A Rich console on stderr (stdout is reserved for machine-readable output)."""
-    return Console(stderr=True, quiet=quiet, highlight=False)
+    """A Rich console on stderr (stdout is reserved for machine-readable output); off a
+    terminal each message is one line, however long.
+    """
+    return _LogConsole(stderr=True, quiet=quiet, highlight=False)
 
 
 @contextlib.contextmanager
