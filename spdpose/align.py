@@ -67,8 +67,8 @@ class RansacResult:
 
     Attributes:
         transform: the refitted similarity, or the identity when ``success`` is False.
-        success: False when the best hypothesis had fewer inliers than the minimum ratio or no
-            hypothesis could be formed.
+        success: False when the best hypothesis had fewer inliers than the minimum ratio, no
+            hypothesis could be formed, or its inliers are degenerate (:func:`_degenerate`).
         inlier_ratio: inlier fraction of the best hypothesis, in [0, 1].
         inliers: (N,) bool, the inliers of the best hypothesis (used for the refit).
         n_hypotheses: hypotheses the sequential procedure would have evaluated before stopping.
@@ -658,11 +658,37 @@ def _ransac_sets(sets, rng, max_hypotheses, sample_size, threshold_ratio, confid
     results = []
     for j, (ratio, inliers, n_used) in enumerate(picks):
         fit = refits.get(j)
-        if fit is None or not np.isfinite(fit.scale) or fit.scale <= 0:
+        if (fit is None or not np.isfinite(fit.scale) or fit.scale <= 0
+                or _degenerate(scorers[j], inliers)):
             results.append(RansacResult(Similarity.identity(), False, ratio, inliers, n_used))
         else:
             results.append(RansacResult(fit, True, ratio, inliers, n_used))
     return results
+
+
+#: Spread below which a point set counts as flat along an axis: 64 float32 roundings of its
+#: largest coordinate (about 5 um at 1.3 m); real depth and NOCS maps vary by far more.
+_FLAT_ULPS = 64 * float(np.finfo(np.float32).eps)
+
+
+def _degenerate(scorer: _Scorer, inliers: np.ndarray) -> bool:
+    """Whether the inlier correspondences cannot determine a similarity: the source or the
+    target points are collinear or coincident (a rotation about their line is free), or the
+    target points are coplanar while the source points are not (a solid fitted onto a plane:
+    the fit is a projection, its scale meaningless), each to numerical precision. Both sets
+    coplanar is a well-posed fit (one visible face) and is not degenerate.
+    """
+    if np.count_nonzero(inliers) < 3:
+        return True
+    flat = []
+    for rows, mean in ((slice(9, 12), scorer.mu_t), (slice(12, 15), scorer.mu_s)):
+        pts = scorer.feats[rows][:, inliers]
+        spread = np.linalg.svd(pts - pts.mean(axis=1, keepdims=True), compute_uv=False)
+        spread /= np.sqrt(pts.shape[1])
+        tol = _FLAT_ULPS * max(float(np.abs(pts + mean[:, None]).max()), 1e-30)
+        flat.append(spread <= tol)
+    (t_line, t_plane), (s_line, s_plane) = (f[1:] for f in flat)
+    return bool(t_line or s_line or (t_plane and not s_plane))
 
 
 def _refit(scorers: list[_Scorer], inliers: list[np.ndarray]) -> list[Similarity]:

@@ -125,6 +125,80 @@ def test_ransac_degenerate_inputs_do_not_crash():
     assert not res.inliers[:10].any()
 
 
+def _rod(rng, n=500):
+    """A solid five times longer (NOCS x) than wide, its long axis seen along the optical axis
+    (camera z) 1.3 m away: most of its points lie near that axis.
+    """
+    src = rng.uniform(-0.5, 0.5, size=(n, 3)) * np.array([1.0, 0.2, 0.2])
+    rot = rotation_xyz(0, -90, 0)  # NOCS x -> camera z
+    assert np.allclose(rot @ [1, 0, 0], [0, 0, 1])
+    return src, 0.2 * src @ rot.T + np.array([0.02, -0.01, 1.3])
+
+
+def _collinear_target(src, tgt):
+    """Every point on the optical axis: what back-projection with fx = fy = 1e308 gives."""
+    out = tgt.copy()
+    out[:, :2] = 0.0
+    return src, out
+
+
+def _flattened_target(src, tgt):
+    """The solid's points pressed onto a plane (x = 0, as with fx = 1e308 alone)."""
+    out = tgt.copy()
+    out[:, 0] = 0.0
+    return src, out
+
+
+def _collinear_source(src, tgt):
+    """NOCS coordinates all on the rod's axis."""
+    out = src.copy()
+    out[:, 1:] = 0.0
+    return out, tgt
+
+
+@pytest.mark.parametrize("degrade", [_collinear_target, _flattened_target, _collinear_source])
+def test_ransac_on_degenerate_correspondences_fails(degrade):
+    """No similarity is determined (a free rotation about a line) or meaningful (a solid fitted
+    onto a plane), though most points lie within the inlier distance: fit_failed.
+    """
+    src, tgt = degrade(*_rod(np.random.default_rng(12)))
+    res = ransac_umeyama(src, tgt, np.random.default_rng(3))
+    assert res.inlier_ratio > 0.5
+    assert not res.success
+    np.testing.assert_array_equal(res.transform.matrix, np.eye(4))
+
+
+def test_the_rod_itself_is_a_fit():
+    src, tgt = _rod(np.random.default_rng(12))
+    res = ransac_umeyama(src, tgt, np.random.default_rng(3))
+    assert res.success and res.transform.scale == pytest.approx(0.2, rel=1e-9)
+    np.testing.assert_allclose(res.transform.rotation, rotation_xyz(0, -90, 0), atol=1e-12)
+
+
+def test_ransac_on_one_visible_face_is_still_a_fit():
+    """Coplanar source and target points (one face of a box) determine the similarity."""
+    rng = np.random.default_rng(13)
+    face = rng.uniform(-0.5, 0.5, size=(300, 3))
+    face[:, 1] = 0.5  # the top face y = 0.5 of the NOCS cube
+    rot = rotation_xyz(25, -60, 130)
+    tgt = 0.23 * face @ rot.T + np.array([0.12, -0.07, 0.85])
+    res = ransac_umeyama(face, tgt, np.random.default_rng(4))
+    assert res.success and res.inlier_ratio == 1.0
+    np.testing.assert_allclose(res.transform.rotation, rot, atol=1e-12)
+    assert res.transform.scale == pytest.approx(0.23, rel=1e-9)
+    np.testing.assert_allclose(res.transform.translation, [0.12, -0.07, 0.85], atol=1e-9)
+
+
+def test_a_thin_but_solid_object_is_a_fit():
+    """A rod 1 mm thick and 20 cm long, to float32 depth precision: not degenerate."""
+    rng = np.random.default_rng(14)
+    src = rng.uniform(-0.5, 0.5, size=(400, 3)) * np.array([1.0, 0.005, 0.005])
+    tgt = (0.2 * src + np.array([0.0, 0.0, 1.3])).astype(np.float32)
+    res = ransac_umeyama(src, tgt, np.random.default_rng(5))
+    assert res.success
+    assert res.transform.scale == pytest.approx(0.2, rel=1e-4)
+
+
 @pytest.mark.parametrize("mirror", [False, True])
 def test_refit_from_feature_moments_equals_umeyama_of_the_subset(mirror):
     # The refit sums the scorer's centred features over the inliers instead of gathering them;
