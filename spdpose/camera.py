@@ -14,6 +14,11 @@ import numpy as np
 
 from spdpose.errors import InputError
 
+#: Focal lengths a real camera can have, as multiples of the image width: 0.1 is wider than a
+#: 180-degree fisheye (about 0.32), 20 narrower than a 3-degree telephoto; a value outside is a
+#: unit or typing mistake that back-projection would turn into points on a line or a plane.
+FOCAL_RANGE = (0.1, 20.0)
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -66,7 +71,9 @@ class Intrinsics:
         return {k: v for k, v in asdict(self).items() if v is not None}
 
     def check_image(self, width: int, height: int, source: str | Path | None = None) -> None:
-        """Raise InputError when these intrinsics cannot belong to a width x height image.
+        """Raise InputError when these intrinsics cannot belong to a width x height image: a
+        size other than their own, the principal point outside the image, or a focal length
+        outside :data:`FOCAL_RANGE` times the width.
 
         Args:
             source: where they came from, for the message: a path, or an intrinsics source as
@@ -87,6 +94,15 @@ class Intrinsics:
                 f"principal point ({self.cx:g}, {self.cy:g}) lies outside the "
                 f"{width}x{height} image",
             )
+        low, high = FOCAL_RANGE
+        for name, value in (("fx", self.fx), ("fy", self.fy)):
+            if not low * width <= value <= high * width:
+                raise InputError(
+                    source,
+                    f"focal length {name}={value:g} px is outside {low:g}x..{high:g}x the image "
+                    f"width ({low * width:g}..{high * width:g} px for {width}x{height}): no "
+                    "real camera has it",
+                )
 
 
 def _source_label(source: str | Path | None) -> str | None:

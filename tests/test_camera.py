@@ -14,6 +14,7 @@ from spdpose.camera import (
 )
 from spdpose.errors import InputError
 
+from .cli_runner import run_cli
 from .conftest import shared_data
 
 
@@ -114,3 +115,35 @@ def test_backproject_then_project_round_trip():
     assert pts[1, 0] == pytest.approx((322 - 322.525) * 0.75 / 591.0125, rel=1e-6)
     assert pts[2, 1] == pytest.approx((479 - 244.11084) * 0.75 / 590.16775, rel=1e-6)
     np.testing.assert_allclose(project(pts, k), np.stack([cols, rows], 1), atol=1e-3)
+
+
+@pytest.mark.parametrize("fx, fy, ok", [
+    (64.0, 64.0, True),  # 0.1 x 640: the widest accepted
+    (12800.0, 12800.0, True),  # 20 x 640
+    (591.0125, 590.16775, True),  # REAL275
+    (63.9, 500.0, False),
+    (500.0, 12801.0, False),
+    (1e308, 1e308, False),
+    (1e-3, 1e-3, False),
+])
+def test_focal_lengths_outside_any_real_camera_are_refused(fx, fy, ok):
+    k = Intrinsics(fx, fy, 320, 240)
+    if ok:
+        k.check_image(640, 480)
+    else:
+        name = "fx" if not 64 <= fx <= 12800 else "fy"
+        with pytest.raises(InputError, match=f"focal length {name}=.* outside 0.1x..20x the "
+                           r"image width \(64..12800 px for 640x480\)"):
+            k.check_image(640, 480)
+
+
+def test_absurd_focal_lengths_on_the_command_line(box_scene, tmp_path):
+    out = tmp_path / "out"
+    res = run_cli("predict", box_scene["rgb"], box_scene["depth"], "--nocs-map",
+                  box_scene["coord"], "--fx", "1e308", "--fy", "1e308", "--cx", "320", "--cy",
+                  "240", "-o", out)
+    assert res.exit_code == 2
+    assert [line for line in res.stderr.splitlines() if line.startswith("error")] == [
+        "error: --fx/--fy/--cx/--cy: focal length fx=1e+308 px is outside 0.1x..20x the image "
+        "width (64..12800 px for 640x480): no real camera has it"]
+    assert not out.exists()

@@ -438,6 +438,20 @@ def _(f, tmp):
                extra=["--fx", "-500", "--fy", "500", "--cx", "320", "--cy", "240"])
 
 
+@case("focal absurd", "--fx 1e308 --fy 1e308")
+def _(f, tmp):
+    return Bad("--fx/--fy/--cx/--cy", "focal length fx=1e+308 px is outside 0.1x..20x the image "
+               "width (64..12800 px for 640x480): no real camera has it",
+               extra=["--fx", "1e308", "--fy", "1e308", "--cx", "320", "--cy", "240"])
+
+
+@case("focal too short", "intrinsics.json fy 5 for a 640 px wide image")
+def _(f, tmp):
+    f["intrinsics"].write_text('{"fx": 500, "fy": 5, "cx": 320, "cy": 240}')
+    return Bad(f["intrinsics"], "focal length fy=5 px is outside 0.1x..20x the image width "
+               "(64..12800 px for 640x480): no real camera has it")
+
+
 @case("principal point outside", "intrinsics.json cx 1000 for a 640 px wide image")
 def _(f, tmp):
     f["intrinsics"].write_text('{"fx": 500, "fy": 500, "cx": 1000, "cy": 240}')
