@@ -9,8 +9,9 @@
 A frame is *complete* when its JSON file exists (it is renamed into place last). ``--resume``
 repairs a torn last line of either file, skips complete frames (adding the ``results.jsonl``
 line of one that was renamed but not journalled before a kill), and re-does every other frame,
-failed ones included: their errors are recorded afresh, so every frame has exactly one line in
-one of the two files.
+failed ones included: their errors are recorded afresh. A journalled frame whose JSON was
+deleted is re-done too; when the run ends, ``results.jsonl`` keeps only its newest line (none
+when it failed this time), so every frame has exactly one line in one of the two files.
 """
 
 from __future__ import annotations
@@ -58,6 +59,38 @@ def repair_jsonl(path: Path) -> int:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     return dropped
+
+
+def _frame_key(raw: bytes | str) -> str | None:
+    """The frame a ``results.jsonl`` line belongs to: its document's ``inputs.rgb``."""
+    inputs = json.loads(raw).get("inputs")
+    rgb = inputs.get("rgb") if isinstance(inputs, dict) else None
+    return rgb if isinstance(rgb, str) else None
+
+
+def keep_newest_lines(path: Path, drop: frozenset[str] = frozenset()) -> int:
+    """Rewrite a ``results.jsonl`` with one line per frame, its last (newest), and none for the
+    frames in ``drop``; lines of no frame are kept. The file is replaced whole (fsynced).
+
+    Returns:
+        The number of lines removed (0: the file was left as it was).
+    """
+    if not path.is_file():
+        return 0
+    lines = path.read_bytes().splitlines()
+    keys = [_frame_key(raw) for raw in lines]
+    last = {key: i for i, key in enumerate(keys) if key is not None}
+    good = [raw for i, (raw, key) in enumerate(zip(lines, keys, strict=True))
+            if key is None or (last[key] == i and key not in drop)]
+    if len(good) == len(lines):
+        return 0
+    tmp = path.with_name(f".{path.name}.compact")
+    with open(tmp, "wb") as fh:
+        fh.write(b"".join(line + b"\n" for line in good))
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return len(lines) - len(good)
 
 
 def remove_partial_files(out_dir: Path) -> int:
@@ -115,8 +148,11 @@ class Journal:
             holds a non-empty ``results.jsonl`` is refused.
 
     Attributes:
-        repaired: lines dropped from torn journal files on resume.
+        repaired: lines dropped from torn journal files on resume (and duplicate lines of a
+            frame that an interrupted run left).
         partial_removed: temporary files of a killed run that were removed.
+        rerun: inputs of frames that were journalled before but re-done in this run (their
+            JSON was missing), in the order they finished.
     """
 
     def __init__(self, out_dir: str | Path, *, resume: bool = False):
@@ -134,8 +170,11 @@ class Journal:
         self.repaired = 0
         self.partial_removed = 0
         self._journalled: set[str] = set()
+        self.rerun: list[str] = []
+        self._rerun_failed: set[str] = set()
         if resume:
-            self.repaired = repair_jsonl(results) + repair_jsonl(self.out_dir / ERRORS)
+            self.repaired = (repair_jsonl(results) + repair_jsonl(self.out_dir / ERRORS)
+                             + keep_newest_lines(results))
             self.partial_removed = remove_partial_files(self.out_dir)
             self._journalled = self._journalled_inputs(results)
         try:
@@ -150,7 +189,7 @@ class Journal:
         if results.is_file():
             with open(results, encoding="utf-8") as fh:
                 for line in fh:
-                    rgb = json.loads(line).get("inputs", {}).get("rgb")
+                    rgb = _frame_key(line)
                     if rgb is not None:
                         found.add(rgb)
         return found
@@ -180,6 +219,10 @@ class Journal:
 
     def record(self, outcome: FrameOutcome) -> None:
         """Append a finished frame to ``results.jsonl`` or ``errors.jsonl``."""
+        if outcome.rgb in self._journalled:  # its old line goes when the run ends (close)
+            self.rerun.append(outcome.rgb)
+            if not outcome.ok:
+                self._rerun_failed.add(outcome.rgb)
         if outcome.ok:
             assert outcome.line is not None
             self._results.append(outcome.line)
@@ -187,6 +230,8 @@ class Journal:
             self._errors.append(json.dumps(outcome.error_record(), separators=(",", ":")))
 
     def close(self) -> None:
-        """Flush and fsync both files."""
+        """Flush and fsync both files; drop the older lines of re-done frames."""
         self._results.close()
         self._errors.close()
+        if self.rerun:
+            keep_newest_lines(self._results.path, frozenset(self._rerun_failed))

@@ -169,6 +169,12 @@ def register(app: typer.Typer) -> None:
                 console.print("interrupted: complete frames are kept; rerun with --resume",
                               markup=False)
                 raise typer.Exit(130) from None
+            if journal is not None and journal.rerun:
+                shown = ", ".join(Path(rgb).name for rgb in journal.rerun[:10])
+                more = f" and {len(journal.rerun) - 10} more" if len(journal.rerun) > 10 else ""
+                console.print(f"resume: re-did {len(journal.rerun)} journalled frame(s) whose JSON "
+                              f"was missing ({shown}{more}); results.jsonl keeps each one's "
+                              "newest line", markup=False)
             console.print(stats.table())
             if out_dir is not None:
                 console.print(f"results in {out_dir / 'results.jsonl'}"

@@ -107,6 +107,25 @@ def test_resume_skips_complete_frames_and_redoes_failed_ones(corrupted_run, tiny
         ["0004_color.png", "0009_color.png"]
 
 
+def test_resume_after_a_json_was_deleted_keeps_one_line_per_frame(frames, tmp_path):
+    folder = frames(tmp_path / "in", 3)
+    out = tmp_path / "out"
+    args = ["batch", folder, "-o", out, "--nocs-maps", "--no-timings"]
+    assert run_cli(*args).exit_code == 0
+    first = lines(out / "results.jsonl")
+    assert sorted(d["frame"] for d in first) == ["0000", "0001", "0002"]
+    (out / "0001.json").unlink()  # by hand
+    res = run_cli(*args, "--resume", "--seed", "7")  # another seed: a different document
+    assert res.exit_code == 0, res.stderr
+    assert ("resume: re-did 1 journalled frame(s) whose JSON was missing (0001_color.png); "
+            "results.jsonl keeps each one's newest line") in res.stderr.splitlines()
+    after = lines(out / "results.jsonl")
+    assert sorted(d["frame"] for d in after) == ["0000", "0001", "0002"]
+    new = json.loads((out / "0001.json").read_text())
+    assert new["seed"] == 7 and [d for d in after if d["frame"] == "0001"] == [new]
+    assert [d for d in after if d["frame"] != "0001"] == [d for d in first if d["frame"] != "0001"]
+
+
 def test_nocs_maps_all_engines_local_same_bytes(frames, tmp_path):
     folder = frames(tmp_path / "in", 2)
     args = ["--nocs-maps", "--no-timings", "--seed", "3", "--overlay"]

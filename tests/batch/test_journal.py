@@ -68,3 +68,41 @@ def test_output_that_is_a_file_is_refused(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(InputError, match="not a folder"):
         Journal(tmp_path / "f")
+
+
+def _ok(i: int, **extra) -> FrameOutcome:
+    return FrameOutcome(i, f"in/{i:04d}_color.png", "d", f"{i:04d}.json",
+                        line=json.dumps({**_doc(i), **extra}))
+
+
+def test_a_redone_frame_keeps_only_its_newest_line(tmp_path):
+    """Frames 0-2 journalled; the JSON of 0 and 1 deleted by hand; on resume 0 succeeds again
+    and 1 fails: 0 has its new line only, 1 no results line (its errors line instead).
+    """
+    journal = Journal(tmp_path)
+    for i in range(3):
+        journal.record(_ok(i, run=1))
+    journal.close()
+    (tmp_path / "0002.json").write_text(json.dumps({**_doc(2), "run": 1}))
+    journal = Journal(tmp_path, resume=True)
+    assert not journal.is_complete(_task(0)) and not journal.is_complete(_task(1))
+    journal.skip(_task(2))
+    journal.record(_ok(0, run=2))
+    journal.record(FrameOutcome.failure(_task(1), "in/0001_color.png: broken now"))
+    journal.close()
+    assert journal.rerun == ["in/0000_color.png", "in/0001_color.png"]
+    lines = [json.loads(x) for x in (tmp_path / "results.jsonl").read_text().splitlines()]
+    assert [(d["frame"], d["run"]) for d in lines] == [("0002", 1), ("0000", 2)]
+    errors = [json.loads(x) for x in (tmp_path / "errors.jsonl").read_text().splitlines()]
+    assert [e["path"] for e in errors] == ["in/0001_color.png"]
+
+
+def test_resume_removes_duplicates_an_interrupted_run_left(tmp_path):
+    """Killed after a re-done frame's new line, before the old one was dropped."""
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps({**_doc(i), "run": r}) + "\n"
+                                                    for i, r in ((0, 1), (1, 1), (0, 2))))
+    journal = Journal(tmp_path, resume=True)
+    journal.close()
+    assert journal.repaired == 1 and journal.rerun == []
+    lines = [json.loads(x) for x in (tmp_path / "results.jsonl").read_text().splitlines()]
+    assert [(d["frame"], d["run"]) for d in lines] == [("0001", 1), ("0000", 2)]
