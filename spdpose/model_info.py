@@ -43,12 +43,21 @@ class ModelInfo:
     metadata: dict = field(default_factory=dict)
     training: dict = field(default_factory=dict)
 
+    @property
+    def gflop_unit(self) -> str:
+        """What :attr:`gflop` is counted for: ``frame`` (a 640x480 frame, the RGB-D segmenter,
+        which runs once per frame) or ``instance``.
+        """
+        return "frame" if self.kind == "segmenter-rgbd" else "instance"
+
     def to_dict(self) -> dict:
-        """Plain dict for JSON output."""
+        """Plain dict for JSON output (the GFLOP as ``gflop_per_frame`` or
+        ``gflop_per_instance``, by :attr:`gflop_unit`).
+        """
         return {"path": str(self.path), "kind": self.kind, "name": self.name,
                 "categories": self.categories, "opset": self.opset, "n_params": self.n_params,
-                "gflop_per_instance": self.gflop, "sizes": self.sizes, "metadata": self.metadata,
-                "training": self.training}
+                f"gflop_per_{self.gflop_unit}": self.gflop, "sizes": self.sizes,
+                "metadata": self.metadata, "training": self.training}
 
     def training_summary(self) -> str | None:
         """``"111,500 steps, 1,784,000 samples, 20.7 h of training"`` (the trainers name these

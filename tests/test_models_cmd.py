@@ -106,3 +106,45 @@ def test_training_summary_reads_both_trainers_key_names(tiny_model):
                                     "grown_from": {"step": 7, "config": {}, "seed": 0}})
     assert grown.training_summary() == ("20 steps, 320 samples, 0.0 h of training, "
                                         "backbone grown at step 7")
+
+
+def _tiny_rgbd_segmenter(path):
+    """The RGB-D segmenter contract's shape: (1, 5, h, w) in, class and boundary logits out,
+    each a single 1x1 convolution.
+    """
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    graph = helper.make_graph(
+        [helper.make_node("Conv", ["x", "wc"], ["classes"]),
+         helper.make_node("Conv", ["x", "wb"], ["boundary"])], "tiny",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 5, "h", "w"])],
+        [helper.make_tensor_value_info("classes", TensorProto.FLOAT, [1, 7, "h", "w"]),
+         helper.make_tensor_value_info("boundary", TensorProto.FLOAT, [1, 1, "h", "w"])],
+        [numpy_helper.from_array(rng.normal(size=(7, 5, 1, 1)).astype(np.float32), "wc"),
+         numpy_helper.from_array(rng.normal(size=(1, 5, 1, 1)).astype(np.float32), "wb")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    for k, v in {"spdpose.kind": "segmenter-rgbd", "spdpose.contract": "1",
+                 "spdpose.categories": json.dumps(["bottle", "bowl", "camera", "can", "laptop",
+                                                   "mug"]),
+                 "spdpose.input_scale": "0.5", "spdpose.stride": "16"}.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    onnx.save(model, str(path))
+    return path
+
+
+def test_json_labels_the_segmenters_gflop_per_frame(tmp_path, tiny_model):
+    path = _tiny_rgbd_segmenter(tmp_path / "seg.onnx")
+    docs = []
+    for model in (path, tiny_model):
+        res = run_cli("models", model, "--json")
+        assert res.exit_code == 0, res.stderr
+        docs += json.loads(res.stdout)
+    seg, deformnet = docs
+    # a 640x480 frame at input scale 0.5: 240 x 320 pixels, 5 inputs to 7 + 1 outputs each
+    assert seg["gflop_per_frame"] == pytest.approx(2 * 240 * 320 * 5 * (7 + 1) / 1e9)
+    assert "gflop_per_instance" not in seg
+    assert deformnet["gflop_per_instance"] == pytest.approx(2 * 128 * 64 * 3 / 1e9)
+    assert "gflop_per_frame" not in deformnet

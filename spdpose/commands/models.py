@@ -35,7 +35,7 @@ def _list_table(infos: list) -> Table:
     table.add_column("GFLOP", no_wrap=True)
     for i in infos:
         gflop = "-" if i.gflop is None else f"{i.gflop:.2f}"
-        gflop += " per frame" if i.kind == "segmenter-rgbd" else " per instance"
+        gflop += f" per {i.gflop_unit}"
         row = [i.path.name, i.kind]
         row += [i.name] if names else []
         row += [", ".join(i.categories)] if len(categories) > 1 else []
@@ -76,7 +76,7 @@ def register(app: typer.Typer) -> None:
                     ("kind", i.kind), ("name", i.name), ("categories", ", ".join(i.categories)),
                     *((k, str(v)) for k, v in i.sizes.items()), ("opset", str(i.opset)),
                     ("parameters", f"{i.n_params:,}"),
-                    ("GFLOP per 640x480 frame" if i.kind == "segmenter-rgbd"
+                    ("GFLOP per 640x480 frame" if i.gflop_unit == "frame"
                      else "GFLOP per instance", "-" if i.gflop is None else f"{i.gflop:.2f}"),
                     *((("trained", trained),) if trained else ()),
                 ):
