@@ -33,16 +33,30 @@ def test_two_cubes_apart_document_example(gap):
 
 
 def test_legacy_by_hand():
-    # Corner k of each box gives the interval [min, max] of its three coordinates.
+    """A 10 cm cube inside a 20 cm one, both centred 1 m in front of the camera (true IoU 1/8).
+
+    The published routine takes, for each corner k, the interval [min, max] of its own three
+    coordinates and multiplies the eight lengths. Here max is always z (0.9/1.1 for the big
+    cube, 0.95/1.05 for the small one), min is min(x, y): -0.1 (-0.05) at the six corners where
+    x or y is negative, +0.1 (+0.05) at the two where both are positive. The intersection of
+    corner k runs from the larger min to the smaller max: z high gives max 1.05 (the small
+    cube's), z low 0.9 (the big one's). Corner by corner, with z high / low:
+      big:          six corners 1.2 / 1.0,   two corners 1.0 / 0.8
+      small:        six corners 1.1 / 1.0,   two corners 1.0 / 0.9
+      intersection: six corners 1.1 / 0.95,  two corners 0.95 / 0.8
+    """
+    big = (1.2 * 1.0) ** 3 * (1.0 * 0.8)  # 1.3824
+    small = (1.1 * 1.0) ** 3 * (1.0 * 0.9)  # 1.1979
+    inter = (1.1 * 0.95) ** 3 * (0.95 * 0.8)  # 0.867286...
+    expected = inter / (big + small - inter)
+    assert expected == pytest.approx(0.506293, abs=1e-6)
     a = srt(0.2, np.eye(3), [0, 0, 1.0])
-    b = srt(0.2, np.eye(3), [0.2, 0, 1.0])
+    b = srt(0.1, np.eye(3), [0, 0, 1.0])
+    assert iou("legacy", a, b) == pytest.approx(expected, rel=1e-12)
     ca = box_corners(np.ones(3)) * 0.2 + [0, 0, 1.0]
-    cb = box_corners(np.ones(3)) * 0.2 + [0.2, 0, 1.0]
-    lo_a, hi_a, lo_b, hi_b = ca.min(1), ca.max(1), cb.min(1), cb.max(1)
-    inter = np.prod(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b))
-    expected = inter / (np.prod(hi_a - lo_a) + np.prod(hi_b - lo_b) - inter)
-    assert legacy_iou(ca[None], cb[None])[0] == pytest.approx(expected)
-    assert iou("legacy", a, b) == pytest.approx(expected)
+    cb = box_corners(np.ones(3)) * 0.1 + [0, 0, 1.0]
+    assert legacy_iou(ca[None], cb[None])[0] == pytest.approx(expected, rel=1e-12)
+    assert iou("fixed", a, b) == pytest.approx(1 / 8)  # the true overlap, for contrast
 
 
 def test_half_overlap_axis_aligned_all_modes():

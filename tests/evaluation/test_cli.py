@@ -21,9 +21,25 @@ def _json(result):
 
 
 def test_fixture_documents_follow_the_schema(tmp_path, scenes):
-    pred, _ = write_scene_set(tmp_path, scenes)
-    for f in sorted(pred.glob("*.json"))[:2]:
-        jsonschema.validate(json.loads(f.read_text()), frame_schema())
+    pred, gt = write_scene_set(tmp_path, scenes)
+    files = sorted(pred.glob("*.json"))
+    # one prediction document and one label per scene, named by the scene
+    assert [f.stem for f in files] == sorted(scenes) == [f"{i:04d}" for i in range(6)]
+    assert sorted(f.name for f in gt.glob("*_label.json")) == [f"{s}_label.json" for s in scenes]
+    schema = frame_schema()
+    for f in files:
+        doc = json.loads(f.read_text())
+        jsonschema.validate(doc, schema)
+        objs = scenes[f.stem]
+        assert len(doc["objects"]) == len(objs) == 8
+        for k, (got, want) in enumerate(zip(doc["objects"], objs, strict=True)):
+            assert got["category"] == want["category"]
+            assert got["score"] == pytest.approx(0.5 + 0.05 * k)
+            np.testing.assert_allclose(got["sRT"], want["sRT"], atol=1e-12)
+    # the validation bites: the same document with an unknown status is refused
+    doc["objects"][0]["status"] = "great"
+    with pytest.raises(jsonschema.ValidationError, match="great"):
+        jsonschema.validate(doc, schema)
 
 
 @pytest.mark.parametrize("mode", ["legacy", "fixed", "exact"])
