@@ -84,16 +84,53 @@ def build_maskrcnn(state: dict, *, min_size: int, max_size: int, box_score_thres
     return model.eval(), build.__name__, num_classes
 
 
+#: Largest |score difference| a verified export allows; detections within it of each other may
+#: come out of the two runtimes in either order.
+SCORE_TOLERANCE = 1e-3
+
+
+def _as_numpy(value: object) -> np.ndarray:
+    return value.numpy() if hasattr(value, "numpy") else np.asarray(value)
+
+
+def _match(ref: dict[str, np.ndarray], got: dict[str, np.ndarray]) -> np.ndarray:
+    """For each of torchvision's detections, the onnxruntime detection that is the same one.
+
+    Both lists are sorted by score, but two detections whose scores agree to float32 rounding
+    (random or barely trained weights give many) may be swapped: each detection is paired
+    with the unpaired one of its label whose score is within :data:`SCORE_TOLERANCE` and whose
+    box is closest, else with the one at its own position.
+    """
+    n = len(ref["scores"])
+    match = np.arange(n)
+    used = np.zeros(n, bool)
+    for i in range(n):
+        near = np.flatnonzero(~used & (got["labels"] == ref["labels"][i])
+                              & (np.abs(got["scores"] - ref["scores"][i]) <= SCORE_TOLERANCE))
+        if near.size:
+            j = int(near[np.argmin(np.abs(got["boxes"][near] - ref["boxes"][i]).max(axis=1))])
+        else:  # no counterpart: compared with whatever is at its position (and fails there)
+            j = i if not used[i] else int(np.flatnonzero(~used)[0])
+        match[i] = j
+        used[j] = True
+    return match
+
+
 def _compare(ref: dict, got: dict) -> dict[str, float]:
-    """Differences between torchvision's and onnxruntime's outputs of the same image."""
+    """Differences between torchvision's and onnxruntime's outputs of the same image, each
+    detection against its counterpart (:func:`_match`); the same number of each is assumed.
+    """
     out = {"boxes": 0.0, "scores": 0.0, "labels": 0.0, "mask_iou": 1.0}
     if not len(got["scores"]):
         return out
+    ref = {k: _as_numpy(v) for k, v in ref.items()}
+    got = {k: _as_numpy(v) for k, v in got.items()}
+    got = {k: v[_match(ref, got)] for k, v in got.items()}
     for name in ("boxes", "scores", "labels"):
         out[name] = float(np.abs(got[name].astype(np.float64)
-                                 - ref[name].numpy().astype(np.float64)).max())
+                                 - ref[name].astype(np.float64)).max())
     a = got["masks"][:, 0] >= 0.5
-    b = ref["masks"][:, 0].numpy() >= 0.5
+    b = ref["masks"][:, 0] >= 0.5
     # pooled over all detections: a few flipped border pixels of a 3-pixel mask say nothing
     union = int((a | b).sum())
     out["mask_iou"] = float((a & b).sum() / union) if union else 1.0
@@ -175,7 +212,8 @@ def export_maskrcnn(weights: str | Path, out: str | Path, *, coco: bool = False,
             raise InputError(out, f"verification failed: PyTorch finds {n_ref} detections, "
                              f"onnxruntime {n_got}")
         diff = _compare(ref, got)
-        if diff["labels"] > 0 or diff["boxes"] > 0.5 or diff["scores"] > 1e-3 or diff["mask_iou"] < 0.98:
+        if (diff["labels"] > 0 or diff["boxes"] > 0.5 or diff["scores"] > SCORE_TOLERANCE
+                or diff["mask_iou"] < 0.98):
             raise InputError(out, f"verification failed: onnxruntime differs from PyTorch ({diff})")
         os.chmod(tmp, umask_mode())
         os.replace(tmp, out)
