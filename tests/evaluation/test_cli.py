@@ -76,7 +76,10 @@ def test_table_json_file_and_plot(tmp_path, scenes):
     header = next(line for line in lines if "category" in line)
     for col in ("GT", "3D25", "3D50", "3D75", "5°2cm", "5°5cm", "10°2cm", "10°5cm"):
         assert f" {col} " in header, (col, header)
-    assert max(len(line) for line in lines) <= 80
+    messages = [line for line in lines if line.startswith("wrote ") or "evaluated in" in line]
+    assert max(len(line) for line in lines if line not in messages) <= 80
+    # ... while each message is one line, however long its path
+    assert f"wrote {out}" in messages and f"wrote {png}" in messages
     doc = json.loads(out.read_text())
     assert set(doc["mAP"]) == set(COLUMNS)
     assert len(doc["curves"]["iou"]["ap"]["mAP"]) == 101
