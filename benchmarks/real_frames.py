@@ -32,31 +32,46 @@ from spdpose.models import default_deformnet
 from spdpose.pipeline import Predictor, load_frame
 from spdpose.preprocess import mask_bbox
 from spdpose.safe_pickle import load_pickle
+from spdpose.segment import load_detections
 
 ROOT = Path(__file__).resolve().parents[1]
 HAND_MASKS = ROOT / "tests" / "data" / "real275-cppf-demo"
 
 
-def scene5(predictor: Predictor, folder: Path) -> dict:
-    """Per-object errors on the frame with ground truth."""
+def scene5(predictor: Predictor, folder: Path, detections: str = "gt") -> dict:
+    """Per-object errors on the frame with ground truth.
+
+    Args:
+        detections: ``gt`` (masks from the ground-truth boxes) or ``mrcnn`` (the reference's
+            Mask R-CNN detections, all of them, as the reference evaluates).
+    """
     frame = load_frame(folder / "0001_color.png", folder / "0001_depth.png", preset("real275"))
     label = load_pickle(folder / "0001_label.pkl")
     gt = nocs_label_instances(label, str(folder / "0001_label.pkl"))
-    ids = masks_from_boxes(frame.depth.metres, frame.intrinsics, label["poses"], label["size"])
-    dets = [Detection(k + 1, category_of(int(c)), 1.0, ids == k + 1, mask_bbox(ids == k + 1))
-            for k, c in enumerate(label["class_ids"])]
+    if detections == "mrcnn":
+        dets = load_detections(folder / "0001_mrcnn.pkl", (frame.height, frame.width))
+    else:
+        ids = masks_from_boxes(frame.depth.metres, frame.intrinsics, label["poses"],
+                               label["size"])
+        dets = [Detection(k + 1, category_of(int(c)), 1.0, ids == k + 1, mask_bbox(ids == k + 1))
+                for k, c in enumerate(label["class_ids"])]
     doc = predictor.predict(frame, dets, seed=0)
+    pred = document_instances(doc.to_dict(), "scene5")
     rows = []
-    for e, obj in zip(object_errors(document_instances(doc.to_dict(), "scene5"), gt),
-                      doc.objects, strict=True):
-        rows.append({"category": e.category, "degrees": e.degrees, "shift_cm": e.shift_cm,
-                     "size_error": e.size_error, "iou": e.iou,
-                     "refined": bool(obj.refinement and obj.refinement["accepted"])})
-    deg = np.array([r["degrees"] for r in rows])
-    cm = np.array([r["shift_cm"] for r in rows])
-    return {"objects": rows, "median_degrees": float(np.median(deg)),
-            "within_10deg_5cm": float(np.mean((deg <= 10) & (cm <= 5))),
-            "median_size_error": float(np.median([r["size_error"] for r in rows]))}
+    for e in object_errors(pred, gt):
+        obj = doc.objects[e.pred_index] if e.matched else None
+        rows.append({"category": e.category, "matched": e.matched, "degrees": e.degrees,
+                     "shift_cm": e.shift_cm, "size_error": e.size_error, "iou": e.iou,
+                     "refined": bool(obj is not None and obj.refinement
+                                     and obj.refinement["accepted"])})
+    found = [r for r in rows if r["matched"]]
+    deg = np.array([r["degrees"] for r in found])
+    cm = np.array([r["shift_cm"] for r in found])
+    return {"objects": rows, "matched": len(found),
+            "median_degrees": float(np.median(deg)) if found else None,
+            "within_10deg_5cm": float(np.sum((deg <= 10) & (cm <= 5)) / len(rows)),
+            "median_size_error": (float(np.median([r["size_error"] for r in found]))
+                                  if found else None)}
 
 
 def cppf(predictor: Predictor, folder: Path) -> dict:
@@ -91,18 +106,24 @@ def main() -> None:  # noqa: D103
     results = {}
     for refine in args.refine or ["none", "icp"]:
         predictor = Predictor(model, refine=refine)
-        results[refine] = {"scene5-0001": scene5(predictor, real / "real275-scene5-0001"),
-                           "cppf-demo": cppf(predictor, real / "real275-cppf-demo")}
-    print("real275-scene5-0001, masks from the ground-truth boxes: rotation error (deg), "
-          "translation error (cm), size error, 3D IoU; * = refinement accepted")
-    for refine, res in results.items():
-        r = res["scene5-0001"]
-        cells = "  ".join(f"{o['category']} {o['degrees']:.1f} {o['shift_cm']:.1f} "
-                          f"{o['size_error']:.2f} {o['iou']:.2f}{'*' if o['refined'] else ''}"
-                          for o in r["objects"])
-        print(f"  --refine {refine:9s} median {r['median_degrees']:.1f} deg, "
-              f"{100 * r['within_10deg_5cm']:.0f} % within 10deg5cm, size error "
-              f"{r['median_size_error']:.2f} | {cells}")
+        results[refine] = {
+            "scene5-0001": scene5(predictor, real / "real275-scene5-0001"),
+            "scene5-0001-mrcnn": scene5(predictor, real / "real275-scene5-0001", "mrcnn"),
+            "cppf-demo": cppf(predictor, real / "real275-cppf-demo")}
+    for key, title in (("scene5-0001", "masks from the ground-truth boxes"),
+                       ("scene5-0001-mrcnn", "the reference's Mask R-CNN detections")):
+        print(f"real275-scene5-0001, {title}: rotation error (deg), translation error (cm), "
+              "size error, 3D IoU per ground-truth object; * = refinement accepted")
+        for refine, res in results.items():
+            r = res[key]
+            cells = "  ".join(
+                f"{o['category']} {o['degrees']:.1f} {o['shift_cm']:.1f} {o['size_error']:.2f} "
+                f"{o['iou']:.2f}{'*' if o['refined'] else ''}" if o["matched"]
+                else f"{o['category']} missed" for o in r["objects"])
+            median = (f"median {r['median_degrees']:.1f} deg, size error "
+                      f"{r['median_size_error']:.2f}" if r["matched"] else "nothing matched")
+            print(f"  --refine {refine:9s} {r['matched']} of {len(r['objects'])} matched, "
+                  f"{100 * r['within_10deg_5cm']:.0f} % within 10deg5cm, {median} | {cells}")
     print("real275-cppf-demo, hand masks: tilt against the table (deg), box height / depth "
           "height - 1")
     for refine, res in results.items():

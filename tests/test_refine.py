@@ -12,11 +12,16 @@ import pytest
 
 from spdpose.align import Similarity
 from spdpose.camera import Intrinsics, backproject, preset
-from spdpose.detections import detections_from_files
+from spdpose.categories import category_of
+from spdpose.detections import Detection, detections_from_files
 from spdpose.errors import InputError
+from spdpose.evaluation.gt_masks import masks_from_boxes
+from spdpose.evaluation.per_object import object_errors
+from spdpose.evaluation.readers import document_instances, nocs_label_instances
+from spdpose.models import default_deformnet
 from spdpose.nocs_files import read_nocs_map
 from spdpose.pipeline import Predictor, load_frame
-from spdpose.preprocess import Window
+from spdpose.preprocess import Window, mask_bbox
 from spdpose.refine import (
     RefineSettings,
     _fit,
@@ -26,7 +31,9 @@ from spdpose.refine import (
     refine_settings,
 )
 from spdpose.results import frame_schema
+from spdpose.safe_pickle import load_pickle
 from tests.cli_runner import run_cli
+from tests.conftest import shared_data
 from tests.scenes import Box, render, rotation_xyz
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -229,3 +236,26 @@ def test_cli_refuses_an_unknown_refine_method():
     assert res.exit_code == 2
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "--refine" in lines[0] and "lm" in lines[0]
+
+
+def test_on_the_real_frame_with_ground_truth_refinement_is_not_worse():
+    # REAL275 scene 5 frame 1, masks from its ground-truth boxes (benchmarks/real_frames.py
+    # gives the whole table): the median rotation error does not grow with refinement, and the
+    # bowl and the bottles, whose poses the network gets roughly right, end within 15 degrees.
+    folder = shared_data("real", "real275-scene5-0001")
+    frame = load_frame(folder / "0001_color.png", folder / "0001_depth.png", INTR)
+    label = load_pickle(folder / "0001_label.pkl")
+    gt = nocs_label_instances(label, "label")
+    ids = masks_from_boxes(frame.depth.metres, INTR, label["poses"], label["size"])
+    dets = [Detection(k + 1, category_of(int(c)), 1.0, ids == k + 1, mask_bbox(ids == k + 1))
+            for k, c in enumerate(label["class_ids"])]
+    errors = {}
+    for refine in ("none", "icp"):
+        doc = Predictor(default_deformnet(), refine=refine).predict(frame, dets, seed=0)
+        errors[refine] = object_errors(document_instances(doc.to_dict(), refine), gt)
+    assert all(e.matched for e in errors["icp"])
+    assert (np.median([e.degrees for e in errors["icp"]])
+            <= np.median([e.degrees for e in errors["none"]]))
+    for e in errors["icp"]:
+        if e.category in ("bowl", "bottle"):
+            assert e.degrees < 15.0 and e.shift_cm < 2.0, e

@@ -29,6 +29,7 @@ class ObjectError:
     Attributes:
         gt_index: the object's position in the ground truth.
         category: its category.
+        pred_index: the matched prediction's position (None when unmatched).
         matched: whether a prediction of its category overlaps it (3D IoU > 0).
         degrees: rotation error, degrees (None when unmatched).
         shift_cm: translation error, cm.
@@ -39,6 +40,7 @@ class ObjectError:
     gt_index: int
     category: str
     matched: bool
+    pred_index: int | None = None
     degrees: float | None = None
     shift_cm: float | None = None
     size_error: float | None = None
@@ -84,6 +86,6 @@ def object_errors(pred: Instances, gt: Instances) -> list[ObjectError]:
         deg, cm = rotation_translation_errors(pred.srt[p:p + 1], gt.srt[g:g + 1], np.array([sym]))
         size_p = similarity_scale(pred.srt[p:p + 1])[0] * pred.sizes[p]
         size_g = similarity_scale(gt.srt[g:g + 1])[0] * gt.sizes[g]
-        out.append(ObjectError(g, category, True, float(deg[0]), float(cm[0]),
+        out.append(ObjectError(g, category, True, p, float(deg[0]), float(cm[0]),
                                float(np.mean(np.abs(size_p / size_g - 1.0))), iou))
     return out
