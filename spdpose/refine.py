@@ -18,14 +18,16 @@ Why this shape of refinement:
   leaves it where it lands; the evaluation ignores it for those categories, and so does the
   acceptance test below (it never looks at the rotation).
 
-The fit measure (:func:`fit_measure`) is the truncated RMS distance of the observed points to
-the posed reconstruction, ``sqrt(mean(min(d_i, tau)^2))`` with ``tau`` the finest correspondence
-distance: points farther than ``tau`` (outliers) all count the same, so a pose cannot win by
-moving outliers around. A refined pose is accepted when (1) this measure falls by at least
-``min_gain`` of its value, (2) at least ``min_inliers`` of the points lie within ``tau``, (3) the
-centre moved by at most ``max_shift`` of the box diagonal and (4) the scale changed by at most
-``max_scale_change`` (``icp-scale`` only). Otherwise the RANSAC pose stays, and the document says
-which test failed.
+The fit measure is the truncated RMS distance of the observed points to the posed reconstruction,
+``sqrt(mean(min(d_i, tau)^2))`` with ``tau`` the finest correspondence distance: points farther
+than ``tau`` (outliers) all count the same, so a pose cannot win by moving outliers around. A
+refined pose is accepted when (1) this measure falls by at least ``min_gain`` of its value, (2)
+at least ``min_inliers`` of the points lie within ``tau``, (3) the centre moved by at most
+``max_shift`` of the box diagonal, (4) the scale changed by at most ``max_scale_change``
+(``icp-scale`` only) and (5) the share of model points floating in space the depth saw to be
+empty (:func:`free_space_violation`) rose by at most ``max_free_increase``: a reconstruction of
+the wrong shape can fit part of the points better by sliding off the rest. Otherwise the RANSAC
+pose stays, and the document says which test failed.
 """
 
 from __future__ import annotations
@@ -120,6 +122,8 @@ class Refinement:
         stages: per stage, its correspondence distance (m), iteration cap and Open3D's fitness
             (share of points with a model point within the distance) at its end.
         rotation_change_deg, translation_change_m, scale_change: refined against RANSAC.
+        free_before, free_after: share of the posed model's points in space the depth saw
+            empty (:func:`free_space_violation`), RANSAC and refined pose.
     """
 
     method: str

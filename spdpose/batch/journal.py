@@ -52,13 +52,18 @@ def repair_jsonl(path: Path) -> int:
             pass
         dropped += 1
     if dropped:
-        tmp = path.with_name(f".{path.name}.repair")
-        with open(tmp, "wb") as fh:
-            fh.write(b"".join(line + b"\n" for line in good))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        _replace_lines(path, good, "repair")
     return dropped
+
+
+def _replace_lines(path: Path, lines: list[bytes], tag: str) -> None:
+    """Replace a journal file whole with these lines (written beside it, fsynced, renamed)."""
+    tmp = path.with_name(f".{path.name}.{tag}")
+    with open(tmp, "wb") as fh:
+        fh.write(b"".join(line + b"\n" for line in lines))
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
 
 
 def _frame_key(raw: bytes | str) -> str | None:
@@ -84,12 +89,7 @@ def keep_newest_lines(path: Path, drop: frozenset[str] = frozenset()) -> int:
             if key is None or (last[key] == i and key not in drop)]
     if len(good) == len(lines):
         return 0
-    tmp = path.with_name(f".{path.name}.compact")
-    with open(tmp, "wb") as fh:
-        fh.write(b"".join(line + b"\n" for line in good))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    _replace_lines(path, good, "compact")
     return len(lines) - len(good)
 
 
