@@ -246,6 +246,12 @@ def _(f, tmp):
     return Bad("--max-window", "must be at least 6 px, got 0", extra=["--max-window", "0"])
 
 
+@case("refine unknown", "--refine lm")
+def _(f, tmp):
+    return Bad("--refine", "must be one of none, icp, icp-scale, got 'lm'",
+               extra=["--refine", "lm"])
+
+
 @case("threads negative", "--threads -2 with a model")
 def _(f, tmp):
     path = build_tiny_deformnet(tmp / "tiny.onnx")
