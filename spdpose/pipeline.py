@@ -234,7 +234,7 @@ class Predictor:
                                               2.0 * np.abs(shape).max(axis=0), shape))
         t3 = time.perf_counter()
         if self.refine is not None:
-            for i, obj in zip(range(len(detections)), doc.objects, strict=True):
+            for i, obj in enumerate(doc.objects):
                 if obj.status != STATUS_OK:
                     continue
                 points = instance_points(detections[i].mask, frame.depth.metres, frame.intrinsics,

@@ -39,9 +39,10 @@ import numpy as np
 import open3d as o3d
 
 from spdpose.align import Similarity, umeyama_batch
-from spdpose.camera import Intrinsics, backproject
+from spdpose.camera import Intrinsics, backproject, project
 from spdpose.errors import InputError
 from spdpose.preprocess import Window
+from spdpose.rotations import rotation_angle_deg
 
 #: ``--refine`` values: the paper's pipeline, rigid ICP, ICP with a free scale.
 REFINE_NONE = "none"
@@ -247,11 +248,6 @@ def _refit(points: np.ndarray, model: np.ndarray, with_scale: bool) -> np.ndarra
     return step
 
 
-def _rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    cos = (np.trace(a.T @ b) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-
-
 def free_space_violation(model: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
                          margin_m: float) -> float:
     """Fraction of posed model points that float in space the camera saw to be empty.
@@ -269,16 +265,14 @@ def free_space_violation(model: np.ndarray, depth_m: np.ndarray, intrinsics: Int
         The fraction in [0, 1] of the points that project into the image with depth there.
     """
     h, w = depth_m.shape
-    z = model[:, 2]
-    front = z > 1e-6
-    u = np.round(intrinsics.fx * model[front, 0] / z[front] + intrinsics.cx).astype(np.int64)
-    v = np.round(intrinsics.fy * model[front, 1] / z[front] + intrinsics.cy).astype(np.int64)
+    front = model[model[:, 2] > 1e-6]
+    u, v = np.round(project(front, intrinsics)).astype(np.int64).T
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     seen = depth_m[v[inside], u[inside]]
     known = seen > 0
     if not np.any(known):
         return 0.0
-    return float(np.mean(seen[known] > z[front][inside][known] + margin_m))
+    return float(np.mean(seen[known] > front[inside, 2][known] + margin_m))
 
 
 def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
@@ -362,7 +356,7 @@ def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
     rd = step[:3, :3] / c
     refined = Similarity(transform.scale / c, rd.T @ transform.rotation,
                          rd.T @ (transform.translation - step[:3, 3]) / c)
-    result.rotation_change_deg = _rotation_angle_deg(transform.rotation, refined.rotation)
+    result.rotation_change_deg = rotation_angle_deg(transform.rotation, refined.rotation)
     result.translation_change_m = float(np.linalg.norm(refined.translation
                                                        - transform.translation))
     result.scale_change = float(refined.scale / transform.scale - 1.0)

@@ -31,6 +31,7 @@ from spdpose.refine import (
     refine_settings,
 )
 from spdpose.results import frame_schema
+from spdpose.rotations import rotation_angle_deg
 from spdpose.safe_pickle import load_pickle
 from tests.cli_runner import run_cli
 from tests.conftest import shared_data
@@ -61,10 +62,6 @@ def axis_angle(axis, degrees: float) -> np.ndarray:
     return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx
 
 
-def angle_between(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1) / 2, -1, 1))))
-
-
 @pytest.fixture(scope="module")
 def box_view():
     """A box 12 x 7 x 19 cm at 75 cm, seen from one side: depth, mask, true pose, model."""
@@ -90,7 +87,7 @@ def test_a_perturbed_pose_is_recovered(box_view):
     # The measure is bounded below by the model's own point spacing (about 1 cm here), so it
     # falls less than the pose error does.
     assert res.fit_after_m < 0.9 * res.fit_before_m
-    assert angle_between(res.transform.rotation, box_view["truth"].rotation) < 1.5  # from 6
+    assert rotation_angle_deg(res.transform.rotation, box_view["truth"].rotation) < 1.5  # from 6
     assert np.linalg.norm(res.transform.translation - box_view["truth"].translation) < 0.002
     assert res.transform.scale == start.scale  # rigid: the scale is RANSAC's
     assert res.rotation_change_deg == pytest.approx(6.0, abs=1.0)
