@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from spdpose.camera import Intrinsics, backproject
+from spdpose.evaluation.criteria import similarity_scale
 
 
 def masks_from_boxes(depth_m: np.ndarray, intrinsics: Intrinsics, srt: np.ndarray,
@@ -34,9 +35,9 @@ def masks_from_boxes(depth_m: np.ndarray, intrinsics: Intrinsics, srt: np.ndarra
     points = backproject(depth_m, intrinsics, rows, cols).astype(np.float64)
     best = np.full(points.shape[0], np.inf)
     label = np.zeros(points.shape[0], np.uint8)
-    for i, (m, size) in enumerate(zip(np.asarray(srt, np.float64), np.asarray(sizes, np.float64),
-                                      strict=True)):
-        scale = np.cbrt(np.linalg.det(m[:3, :3]))
+    srt = np.asarray(srt, np.float64)
+    for i, (m, scale, size) in enumerate(zip(srt, similarity_scale(srt),
+                                             np.asarray(sizes, np.float64), strict=True)):
         rotation = m[:3, :3] / scale
         half = 0.5 * scale * size
         local = (points - m[:3, 3]) @ rotation  # rotation^T (p - t), metres in the box's frame
