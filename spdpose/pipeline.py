@@ -24,13 +24,8 @@ from spdpose.errors import InputError
 from spdpose.images import DepthImage, read_depth, read_rgb
 from spdpose.outputs import frame_stem
 from spdpose.preprocess import MIN_POINTS, first_occurrences, prepare_instance
-from spdpose.refine import (
-    REFINE_NONE,
-    RefineSettings,
-    instance_points,
-    refine_pose,
-    refine_settings,
-)
+from spdpose.refine import instance_points, refine_pose
+from spdpose.refine_options import REFINE_NONE, RefineSettings, refine_settings
 from spdpose.results import (
     STATUS_FIT_FAILED,
     STATUS_OK,
@@ -108,7 +103,7 @@ class Predictor:
         device: where the network runs: ``cpu`` or ``cuda`` (the onnxruntime-gpu package).
         refine: the pose refinement after RANSAC-Umeyama (:mod:`spdpose.refine`): a method name
             (``none``: the paper's pipeline; ``icp``; ``icp-scale``) or its settings; None:
-            :data:`spdpose.refine.DEFAULT_REFINE`.
+            :data:`spdpose.refine_options.DEFAULT_REFINE`.
     """
 
     def __init__(self, model: str | Path | DeformNetSession | None = None, *, threads: int = 0,

@@ -22,14 +22,8 @@ from spdpose.models import default_deformnet
 from spdpose.nocs_files import read_nocs_map
 from spdpose.pipeline import Predictor, load_frame
 from spdpose.preprocess import Window, mask_bbox
-from spdpose.refine import (
-    RefineSettings,
-    _fit,
-    free_space_violation,
-    instance_points,
-    refine_pose,
-    refine_settings,
-)
+from spdpose.refine import _fit, free_space_violation, instance_points, refine_pose
+from spdpose.refine_options import RefineSettings, refine_settings
 from spdpose.results import frame_schema
 from spdpose.rotations import rotation_angle_deg
 from spdpose.safe_pickle import load_pickle

@@ -19,7 +19,7 @@ from spdpose.commands.common import (
     user_errors,
 )
 from spdpose.errors import InputError
-from spdpose.refine import refine_settings
+from spdpose.refine_options import refine_settings
 
 
 def _tasks(source: str, pattern: str | None, out_dir: Path | None, console):

@@ -19,7 +19,7 @@ from spdpose.commands.common import (
     user_errors,
 )
 from spdpose.errors import InputError
-from spdpose.refine import refine_settings
+from spdpose.refine_options import refine_settings
 
 
 def _print_table(console, result) -> None:
