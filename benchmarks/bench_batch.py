@@ -57,7 +57,7 @@ def make_frames(folder: Path, n: int) -> str:
     if res.returncode == 0:
         return "spdpose synth scenes"
     sys.path.insert(0, str(ROOT))
-    from spdpose.camera import PRESETS
+    from spdpose.geometry.camera import PRESETS
     from tests.scenes import standard_scene, write_frame
 
     for i in range(n):

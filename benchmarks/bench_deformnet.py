@@ -53,8 +53,8 @@ def main() -> None:  # noqa: D103
     parser.add_argument("--nocs-numpy", action="store_true",
                         help="also time each model with the softmax and A @ M in numpy")
     args = parser.parse_args()
-    from spdpose.deformnet import DeformNetSession
-    from spdpose.model_info import inspect_model
+    from spdpose.models.info import inspect_model
+    from spdpose.pipeline.deformnet import DeformNetSession
 
     tmp = None
     models = list(args.model or [])

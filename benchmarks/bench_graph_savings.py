@@ -62,8 +62,8 @@ def main() -> None:  # noqa: D103
     import torch
 
     from spdpose.categories import CATEGORIES
-    from spdpose.deformnet import DeformNetSession
-    from spdpose.model_info import inspect_model
+    from spdpose.models.info import inspect_model
+    from spdpose.pipeline.deformnet import DeformNetSession
     from spdpose.train.export import export_network, load_priors, random_inputs
     from spdpose.train.network import DeformNet, DeformNetConfig
 

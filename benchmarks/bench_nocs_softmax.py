@@ -2,10 +2,10 @@
 
     .venv/bin/python benchmarks/bench_nocs_softmax.py [--batch 4] [--runs 30] [--threads 2]
 
-Times, on random (B, 1024, 1024) logits, ``spdpose.deformnet.assignment_product`` (numpy, one
+Times, on random (B, 1024, 1024) logits, ``spdpose.pipeline.deformnet.assignment_product`` (numpy, one
 BLAS thread, as ``DeformNetSession`` runs it) and an onnxruntime session of the three nodes of
 ``append_nocs_outputs`` (appended to a graph that passes its inputs through, with the session
-options of ``spdpose.onnx_session.open_model``), in alternating rounds; the pass-through graph
+options of ``spdpose.runtime.onnx_session.open_model``), in alternating rounds; the pass-through graph
 alone (its two Identity copies) is timed too and subtracted, so ``in_graph`` is what the three
 nodes cost. (In a real DeformNet the logits are already in the session, and are then not copied
 out of it either: ``benchmarks/bench_deformnet.py --nocs-numpy`` times that.) Also the time to open
@@ -27,9 +27,14 @@ import numpy as np
 import onnxruntime as ort
 from onnx import TensorProto, helper
 
-from spdpose.blas_threads import SerialBlas
-from spdpose.deformnet import APPENDED_OUTPUTS, DeformNetSession, append_nocs_outputs, assignment_product
 from spdpose.models import default_deformnet
+from spdpose.pipeline.deformnet import (
+    APPENDED_OUTPUTS,
+    DeformNetSession,
+    append_nocs_outputs,
+    assignment_product,
+)
+from spdpose.runtime.blas_threads import SerialBlas
 
 
 def _passthrough() -> bytes:

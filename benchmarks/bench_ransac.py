@@ -10,14 +10,14 @@ Correspondences: ``--points`` NOCS points in the unit cube mapped by a known sim
 that the procedure stops after a few hypotheses (clean) or runs all 128 (70 %). Variants, all
 with the reference's parameters (5-point samples, 128 hypotheses, 1/10 diameter, 99 %, refit):
 
-- ``spdpose``: :func:`spdpose.align.ransac_umeyama` (Horn closed-form fits, one-product scoring)
+- ``spdpose``: :func:`spdpose.geometry.align.ransac_umeyama` (Horn closed-form fits, one-product scoring)
 - ``spdpose-svd-fits``: the same with the hypotheses fitted by the batched LAPACK SVD of
   their points
 - ``per-hypothesis loop``: the reference's sequential loop (one Umeyama SVD and one residual pass
   per hypothesis, early stop), as a plain numpy implementation would write it
 - ``compare`` (with ``--compare FILE``): ``ransac_umeyama`` of another version of
-  ``spdpose/align.py``, e.g. ``git show REV:spdpose/align.py > /tmp/align_rev.py``, for an A/B of
-  a change measured side by side
+  ``spdpose/geometry/align.py``, e.g.
+  ``git show REV:spdpose/geometry/align.py > /tmp/align_rev.py``, for an A/B of a change measured side by side
 
 ``--model-frames N`` adds a row of real correspondence sets: the RANSAC inputs of ``spdpose
 batch`` with the bundled models (segmenter and DeformNet) on N synthetic frames (seed 0, 4
@@ -49,8 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-import spdpose.align as align
-from spdpose.rotations import quaternion_to_matrix
+import spdpose.geometry.align as align
+from spdpose.geometry.rotations import quaternion_to_matrix
 
 
 def _problem(n: int, outliers: float, seed: int):
@@ -92,7 +92,7 @@ def _svd_fits(cov, var_s, mu_s, mu_t):
 
 
 def _load_align(path: Path):
-    """``ransac_umeyama`` of another copy of spdpose/align.py (a module of its own)."""
+    """``ransac_umeyama`` of another copy of spdpose/geometry/align.py (a module of its own)."""
     spec = importlib.util.spec_from_file_location("align_compare", path)
     try:
         if spec is None or spec.loader is None:
@@ -109,7 +109,7 @@ def _load_align(path: Path):
 def model_correspondences(frames: int) -> list[list[tuple[np.ndarray, np.ndarray]]]:
     """The (NOCS, camera points) sets that ``spdpose batch`` with the bundled models fits,
     grouped by frame."""
-    import spdpose.pipeline as pipeline
+    import spdpose.pipeline.predictor as pipeline
     from spdpose.bench import default_model_paths, synth_frames
     from spdpose.cli import build_app
 
@@ -196,7 +196,7 @@ def _agreement(other, sets: list) -> dict:
 
 def in_pipeline(frames: int, other) -> dict:
     """Both variants on each frame's sets inside ``spdpose bench``'s run (see the module doc)."""
-    import spdpose.pipeline as pipeline
+    import spdpose.pipeline.predictor as pipeline
     from spdpose.bench import BenchOptions, default_model_paths, run_bench
 
     many = pipeline.ransac_umeyama_many
@@ -253,7 +253,7 @@ def main() -> None:  # noqa: D103
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--compare", type=Path, help="another spdpose/align.py to time beside")
+    parser.add_argument("--compare", type=Path, help="another spdpose/geometry/align.py to time beside")
     parser.add_argument("--in-pipeline", type=int, default=0,
                         help="add a row timed inside spdpose bench's run on N frames")
     parser.add_argument("--model-frames", type=int, default=0,

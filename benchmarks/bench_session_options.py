@@ -53,8 +53,8 @@ def main() -> None:  # noqa: D103
                         help="intra-op threads of every variant but the thread-count one (0: all "
                         "cores, onnxruntime's default)")
     args = parser.parse_args()
-    from spdpose.blas_threads import SerialBlas
-    from spdpose.deformnet import DeformNetSession, assignment_product
+    from spdpose.pipeline.deformnet import DeformNetSession, assignment_product
+    from spdpose.runtime.blas_threads import SerialBlas
     from spdpose.train.export import random_inputs
 
     info = DeformNetSession(args.model, threads=1)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spdpose.camera import preset
+from spdpose.geometry.camera import preset
 from spdpose.synth.generate import GeneratorConfig, frame_rng, generate_scenes, render_frame
 from spdpose.synth.render import Renderer
 from spdpose.synth.scene import sample_scene

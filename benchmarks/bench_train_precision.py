@@ -167,7 +167,7 @@ def segmenter_problem(args, held):  # noqa: ARG001 - its own frames
     import torch
 
     from spdpose.categories import CATEGORIES
-    from spdpose.rgbd_segmenter import RgbdInputSpec
+    from spdpose.detect.rgbd import RgbdInputSpec
     from spdpose.train.segmenter import (
         RgbdSegNet,
         SegSettings,
@@ -208,7 +208,7 @@ def classifier_problem(args, held):
     import torch
 
     from spdpose.categories import CATEGORIES
-    from spdpose.instance_classifier import ClassifierSpec
+    from spdpose.detect.classifier import ClassifierSpec
     from spdpose.train.classifier import (
         ClassifierSettings,
         InstanceClassifierNet,

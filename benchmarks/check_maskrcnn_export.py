@@ -36,10 +36,10 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 
-from spdpose.images import read_rgb
-from spdpose.outputs import frame_stem
-from spdpose.results import frame_schema
-from spdpose.segment import OnnxSegmenter
+from spdpose.detect.onnx_segmenter import OnnxSegmenter
+from spdpose.io.images import read_rgb
+from spdpose.io.outputs import frame_stem
+from spdpose.io.results import frame_schema
 
 
 def _spdpose(*args: object) -> subprocess.CompletedProcess:

@@ -36,8 +36,8 @@ def main() -> None:  # noqa: D103
     args = ap.parse_args()
     import torch
 
-    from spdpose.align import umeyama
     from spdpose.categories import CATEGORIES
+    from spdpose.geometry.align import umeyama
     from spdpose.train.deformnet_train import TrainSettings, make_batch, spd_losses
 
     saved, data, priors = heldout_checkpoint.load(args)

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from spdpose.categories import CATEGORIES
-from spdpose.deformnet import DeformNetSession
-from spdpose.outputs import read_ply_points
+from spdpose.io.outputs import read_ply_points
+from spdpose.pipeline.deformnet import DeformNetSession
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:

@@ -34,16 +34,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import resolve_intrinsics
 from spdpose.categories import CATEGORIES
-from spdpose.detections import Detection
+from spdpose.detect.detection import Detection
+from spdpose.detect.onnx_segmenter import SCORE_THRESHOLD_KEY
+from spdpose.detect.registry import open_segmenter
+from spdpose.detect.rgbd import RgbdSegmenter, foreground_cores, instances_from_logits
 from spdpose.errors import InputError
-from spdpose.images import read_depth, read_rgb
-from spdpose.model_info import set_model_metadata
-from spdpose.nocs_files import read_instance_mask, read_meta
-from spdpose.preprocess import mask_bbox
-from spdpose.rgbd_segmenter import RgbdSegmenter, foreground_cores, instances_from_logits
-from spdpose.segment import SCORE_THRESHOLD_KEY, open_segmenter
+from spdpose.io.images import read_depth, read_rgb
+from spdpose.io.intrinsics import resolve_intrinsics
+from spdpose.io.nocs_files import read_instance_mask, read_meta
+from spdpose.models.info import set_model_metadata
+from spdpose.pipeline.preprocess import mask_bbox
 
 THRESHOLDS = (0.1, 0.3, 0.5)
 

@@ -99,8 +99,8 @@ class Target:
             getattr(self, f"_{self.name}")(variant, body)
 
     def _image(self, variant: int, body: bytes) -> None:
-        from spdpose.images import read_depth, read_rgb
-        from spdpose.nocs_files import read_nocs_map
+        from spdpose.io.images import read_depth, read_rgb
+        from spdpose.io.nocs_files import read_nocs_map
 
         kind = variant % 6
         if kind == 0:
@@ -117,7 +117,7 @@ class Target:
             read_nocs_map(self._write(".png", body))
 
     def _intrinsics(self, variant: int, body: bytes) -> None:
-        from spdpose.camera import load_intrinsics
+        from spdpose.io.intrinsics import load_intrinsics
 
         suffix = (".json", ".txt", ".npy")[variant % 3]
         intr = load_intrinsics(self._write(suffix, body))
@@ -125,8 +125,8 @@ class Target:
         intr.check_image(640, 480, "fuzz")
 
     def _mask(self, variant: int, body: bytes) -> None:
-        from spdpose.detections import detections_from_files
-        from spdpose.nocs_files import read_instance_mask
+        from spdpose.detect.detection import detections_from_files
+        from spdpose.io.nocs_files import read_instance_mask
 
         path = self._write(".png", body)
         ids = read_instance_mask(path)
@@ -135,8 +135,8 @@ class Target:
             assert det.mask.any() and det.bbox[2] > det.bbox[0] and det.bbox[3] > det.bbox[1]
 
     def _meta(self, variant: int, body: bytes) -> None:
-        from spdpose.detections import detections_from_files
-        from spdpose.nocs_files import read_meta
+        from spdpose.detect.detection import detections_from_files
+        from spdpose.io.nocs_files import read_meta
 
         path = self._write("_meta.txt", body)
         if variant % 2:
@@ -145,8 +145,8 @@ class Target:
             detections_from_files(self._fixed / "mask.png", FRAME, meta_path=path)
 
     def _detections(self, variant: int, body: bytes) -> None:
-        from spdpose.detections import detections_from_files
-        from spdpose.segment import load_detections
+        from spdpose.detect.detection import detections_from_files
+        from spdpose.detect.files import load_detections
 
         kind = variant % 3
         if kind == 2:
@@ -214,7 +214,7 @@ def seeds(target: str) -> list[bytes]:
     if target == "detections":
         full = np.zeros(FRAME, bool)
         full[2:6, 3:9] = True
-        from spdpose.segment import rle_encode
+        from spdpose.detect.files import rle_encode
 
         doc = {"detections": [{"category": "mug", "score": 0.9, "mask": rle_encode(full),
                                "bbox": [3, 2, 9, 6], "instance_id": 4}]}
@@ -255,12 +255,12 @@ def run_atheris(target: str, seconds: int, crashes: Path, rss_mb: int) -> None:
     import atheris
 
     with atheris.instrument_imports():
-        import spdpose.camera  # noqa: F401
-        import spdpose.detections  # noqa: F401
-        import spdpose.images  # noqa: F401
-        import spdpose.nocs_files  # noqa: F401
-        import spdpose.safe_pickle  # noqa: F401
-        import spdpose.segment  # noqa: F401
+        import spdpose.detect.detection  # noqa: F401
+        import spdpose.detect.onnx_segmenter  # noqa: F401
+        import spdpose.geometry.camera  # noqa: F401
+        import spdpose.io.images  # noqa: F401
+        import spdpose.io.nocs_files  # noqa: F401
+        import spdpose.io.safe_pickle  # noqa: F401
     scratch = _scratch_dir()
     corpus = write_corpus(target, scratch / "corpus")
     fn = Target(target, scratch)

@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from spdpose.camera import backproject, preset
-from spdpose.images import read_depth
+from spdpose.geometry.camera import backproject, preset
+from spdpose.io.images import read_depth
 
 #: id, category, box (x1, y1, x2, y2) px drawn by eye; labelled in this order.
 OBJECTS = [

@@ -21,18 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
-from spdpose.camera import preset
 from spdpose.categories import category_of
-from spdpose.detections import Detection, detections_from_files
+from spdpose.detect.detection import Detection, detections_from_files
+from spdpose.detect.files import load_detections
 from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.evaluation.per_object import object_errors
 from spdpose.evaluation.readers import document_instances, nocs_label_instances
 from spdpose.evaluation.support import box_height, height_above, support_plane, tilt_degrees
+from spdpose.geometry.camera import preset
+from spdpose.io.safe_pickle import load_pickle
 from spdpose.models import default_deformnet
-from spdpose.pipeline import Predictor, load_frame
-from spdpose.preprocess import mask_bbox
-from spdpose.safe_pickle import load_pickle
-from spdpose.segment import load_detections
+from spdpose.pipeline.predictor import Predictor, load_frame
+from spdpose.pipeline.preprocess import mask_bbox
 
 ROOT = Path(__file__).resolve().parents[1]
 HAND_MASKS = ROOT / "tests" / "data" / "real275-cppf-demo"

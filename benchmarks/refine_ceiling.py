@@ -22,15 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from spdpose.align import Similarity
-from spdpose.camera import find_intrinsics_beside, load_intrinsics
-from spdpose.detections import detections_from_files
-from spdpose.jobs import FrameFiles
+from spdpose.detect.detection import detections_from_files
+from spdpose.geometry.align import Similarity
+from spdpose.io.intrinsics import find_intrinsics_beside, load_intrinsics
 from spdpose.models import default_deformnet
-from spdpose.pipeline import Predictor, load_frame
-from spdpose.preprocess import crop_window
-from spdpose.refine import instance_points, refine_pose
-from spdpose.refine_options import RefineSettings
+from spdpose.pipeline.jobs import FrameFiles
+from spdpose.pipeline.predictor import Predictor, load_frame
+from spdpose.pipeline.preprocess import crop_window
+from spdpose.pipeline.refine import instance_points, refine_pose
+from spdpose.pipeline.refine_options import RefineSettings
 
 COLUMNS = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
 

@@ -34,7 +34,7 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from spdpose.camera import PRESETS, Intrinsics  # noqa: E402
+from spdpose.geometry.camera import PRESETS, Intrinsics  # noqa: E402
 from tests.robustness.bad_inputs import write_png_stream  # noqa: E402
 from tests.scenes import standard_scene, write_frame  # noqa: E402
 

@@ -2,7 +2,7 @@
 
 The frames are synthetic (``spdpose.synth``, written to a temporary NOCS-layout folder, so that
 decoding reads real PNG files) or an existing folder of NOCS-style frames. Each model runs the
-real path of ``spdpose predict`` (:func:`spdpose.jobs.predict_files`, then the atomic write of
+real path of ``spdpose predict`` (:func:`spdpose.pipeline.jobs.predict_files`, then the atomic write of
 its JSON and PLY files to a scratch folder) over the same frames with the same seeds, so the
 answers of several models can be compared object by object (an int8 file against its float32
 original, for instance).
@@ -10,10 +10,10 @@ original, for instance).
 Stages (ms): ``decode`` (colour and depth PNG reading and checks), ``detect`` (the segmenter, or
 reading the mask and meta files), ``preprocess`` (windows, sampling, colour crops), ``network``
 (one onnxruntime batch per frame, softmax and ``A @ M``), ``fit`` (RANSAC-Umeyama of every
-instance), ``refine`` (the pose refinement after it, :mod:`spdpose.refine`; 0 with ``--refine
+instance), ``refine`` (the pose refinement after it, :mod:`spdpose.pipeline.refine`; 0 with ``--refine
 none``), ``write`` (rendering and writing the JSON and PLY files) and ``frame`` (all of them).
 
-The compute bound of a network is its GFLOP per instance (:mod:`spdpose.model_info`) divided by
+The compute bound of a network is its GFLOP per instance (:mod:`spdpose.models.info`) divided by
 the GFLOP/s of a large float32 matrix product measured in the same run, before and after each
 model; ``network_over_bound`` is the measured network time per instance over that bound.
 """
@@ -196,7 +196,7 @@ def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = Non
     """Write ``frames`` synthetic NOCS-layout frames (camera25 intrinsics, 640x480, sensor
     noise) into ``folder``, with ``objects`` labelled objects each (None: 1 to 6 at random).
     """
-    from spdpose.camera import preset
+    from spdpose.geometry.camera import preset
     from spdpose.synth.generate import GeneratorConfig, generate_scenes
     from spdpose.synth.scene import SceneConfig
 
@@ -208,7 +208,7 @@ def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = Non
 
 def frame_files(folder: Path) -> list:
     """The NOCS-style frames of a folder (colour, depth, mask and meta files), sorted."""
-    from spdpose.jobs import FrameFiles
+    from spdpose.pipeline.jobs import FrameFiles
 
     out = []
     for rgb in sorted(Path(folder).glob("*_color.png")):
@@ -224,16 +224,16 @@ def frame_files(folder: Path) -> list:
 
 
 def _open_segmenter(path: Path, threads: int):
-    from spdpose.segment import open_segmenter
+    from spdpose.detect.registry import open_segmenter
 
     return open_segmenter(path, threads=threads)
 
 
 def _run_model(model: Path, files: list, intrinsics, options: BenchOptions, scratch: Path
                ) -> _ModelRun:
-    from spdpose.jobs import predict_files
-    from spdpose.outputs import OutputOptions, write_files_atomically
-    from spdpose.pipeline import Predictor
+    from spdpose.io.outputs import OutputOptions, write_files_atomically
+    from spdpose.pipeline.jobs import predict_files
+    from spdpose.pipeline.predictor import Predictor
 
     run = _ModelRun(Path(model))
     out_options = OutputOptions(ply=True, overlay=False)
@@ -277,7 +277,7 @@ def _run_model(model: Path, files: list, intrinsics, options: BenchOptions, scra
 
 
 def _angle(obj_a, obj_b) -> float:
-    from spdpose.rotations import axis_angle_deg, rotation_angle_deg
+    from spdpose.geometry.rotations import axis_angle_deg, rotation_angle_deg
 
     if obj_a.category in SYMMETRIC:
         return axis_angle_deg(obj_a.rotation, obj_b.rotation)
@@ -380,8 +380,8 @@ def run_bench(models: list[Path], options: BenchOptions,
         options: frames, threads, segmenter, ...
         progress: called with a line of text at each step.
     """
-    from spdpose.camera import load_intrinsics
-    from spdpose.model_info import inspect_model
+    from spdpose.io.intrinsics import load_intrinsics
+    from spdpose.models.info import inspect_model
 
     if not models:
         raise InputError(None, "no DeformNet model: pass --model FILE.onnx (this installation "
@@ -393,7 +393,7 @@ def run_bench(models: list[Path], options: BenchOptions,
         raise InputError("--frames", f"must be at least 1, got {options.frames}")
     if options.objects is not None and not 1 <= options.objects <= 6:
         raise InputError("--objects", f"must be 1 to 6, got {options.objects}")
-    from spdpose.onnx_session import providers_for
+    from spdpose.runtime.onnx_session import providers_for
 
     providers_for(options.device)  # a device this onnxruntime cannot use: say so before any work
     load_before = _load()

@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from spdpose.camera import PRESETS
-from spdpose.nocs_files import read_instance_mask
-from spdpose.preprocess import mask_bbox
+from spdpose.geometry.camera import PRESETS
+from spdpose.io.nocs_files import read_instance_mask
+from spdpose.pipeline.preprocess import mask_bbox
 
 from .onnx_models import build_colour_segmenter, build_tiny_deformnet
 from .scenes import standard_scene, write_frame

@@ -11,7 +11,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from spdpose.categories import CATEGORIES
-from spdpose.deformnet import contract_metadata
+from spdpose.pipeline.deformnet import contract_metadata
 
 ALPHA = 40.0   # sharpness of the assignment
 GAMMA = 0.05   # weight of the colour feature

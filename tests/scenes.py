@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics
-from spdpose.nocs_files import encode_nocs_map
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.nocs_files import encode_nocs_map
 
 
 @dataclass

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from spdpose.align import _count_rows, _Scorer, ransac_umeyama, umeyama, umeyama_batch
-from spdpose.rotations import rotation_angle_deg
+from spdpose.geometry.align import _count_rows, _Scorer, ransac_umeyama, umeyama, umeyama_batch
+from spdpose.geometry.rotations import rotation_angle_deg
 
 from .scenes import rotation_xyz
 

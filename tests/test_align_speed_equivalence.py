@@ -10,7 +10,7 @@ answer.
 import numpy as np
 import pytest
 
-from spdpose.align import (
+from spdpose.geometry.align import (
     _fit_hypotheses,
     _inliers,
     _Scorer,
@@ -20,7 +20,7 @@ from spdpose.align import (
     umeyama_batch,
     umeyama_batch_fast,
 )
-from spdpose.rotations import quaternion_to_matrix
+from spdpose.geometry.rotations import quaternion_to_matrix
 
 
 def _rotations(rng, b):

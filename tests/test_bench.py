@@ -106,7 +106,7 @@ def test_device_cuda_that_falls_back_to_the_cpu_is_an_error(tiny_model, monkeypa
     import onnxruntime
 
     from spdpose.errors import InputError
-    from spdpose.onnx_session import open_model
+    from spdpose.runtime.onnx_session import open_model
 
     if "CUDAExecutionProvider" in onnxruntime.get_available_providers():
         pytest.skip("onnxruntime-gpu is installed here")
@@ -131,7 +131,7 @@ def test_matmul_rate_at_a_given_thread_count():
 
 def test_sessions_do_not_spin_idle_threads(tiny_model):
     """Two sessions in one process (segmenter + DeformNet) must not spin against each other."""
-    from spdpose.onnx_session import open_model
+    from spdpose.runtime.onnx_session import open_model
 
     opened = open_model(tiny_model, "deformnet", "a DeformNet model", threads=2)
     options = opened.session.get_session_options()

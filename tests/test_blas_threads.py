@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-import spdpose.deformnet as deformnet_module
-import spdpose.pipeline as pipeline_module
-from spdpose.blas_threads import SerialBlas
-from spdpose.camera import PRESETS
-from spdpose.deformnet import DeformNetSession
-from spdpose.detections import detections_from_files
-from spdpose.jobs import FrameFiles, predict_files
-from spdpose.pipeline import Predictor, load_frame
+import spdpose.pipeline.deformnet as deformnet_module
+import spdpose.pipeline.predictor as pipeline_module
+from spdpose.detect.detection import detections_from_files
+from spdpose.geometry.camera import PRESETS
+from spdpose.pipeline.deformnet import DeformNetSession
+from spdpose.pipeline.jobs import FrameFiles, predict_files
+from spdpose.pipeline.predictor import Predictor, load_frame
+from spdpose.runtime.blas_threads import SerialBlas
 
 
 @pytest.fixture

@@ -3,16 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from spdpose.camera import (
-    PRESETS,
-    Intrinsics,
-    backproject,
-    find_intrinsics_beside,
-    load_intrinsics,
-    preset,
-    project,
-)
 from spdpose.errors import InputError
+from spdpose.geometry.camera import PRESETS, Intrinsics, backproject, preset, project
+from spdpose.io.intrinsics import find_intrinsics_beside, load_intrinsics
 
 from .cli_runner import run_cli
 from .conftest import shared_data

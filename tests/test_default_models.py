@@ -7,11 +7,11 @@ import jsonschema
 import numpy as np
 
 from spdpose.categories import CATEGORIES
-from spdpose.deformnet import DeformNetSession
-from spdpose.model_info import inspect_model
+from spdpose.detect.registry import open_segmenter
+from spdpose.detect.rgbd import RgbdSegmenter
 from spdpose.models import bundled_models, default_deformnet, default_segmenter
-from spdpose.rgbd_segmenter import RgbdSegmenter
-from spdpose.segment import open_segmenter
+from spdpose.models.info import inspect_model
+from spdpose.pipeline.deformnet import DeformNetSession
 
 from .cli_runner import run_cli
 
@@ -190,11 +190,11 @@ def test_bundled_classifier_is_the_committed_checkpoint(tmp_path):
     example frame's labelled instances, and gives each its labelled category.
     """
     torch = _torch_or_skip()
-    from spdpose.camera import load_intrinsics
-    from spdpose.images import read_depth, read_rgb
-    from spdpose.instance_classifier import instance_inputs
-    from spdpose.nocs_files import read_instance_mask
-    from spdpose.preprocess import mask_bbox
+    from spdpose.detect.classifier import instance_inputs
+    from spdpose.io.images import read_depth, read_rgb
+    from spdpose.io.intrinsics import load_intrinsics
+    from spdpose.io.nocs_files import read_instance_mask
+    from spdpose.pipeline.preprocess import mask_bbox
     from spdpose.train.classifier import InstanceClassifierNet
 
     saved = torch.load(ROOT / "models/checkpoints/classifier_lite.pt", weights_only=True)

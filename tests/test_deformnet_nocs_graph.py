@@ -7,8 +7,8 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper
 
-from spdpose.deformnet import APPENDED_OUTPUTS, DeformNetSession, append_nocs_outputs
-from spdpose.onnx_session import open_model
+from spdpose.pipeline.deformnet import APPENDED_OUTPUTS, DeformNetSession, append_nocs_outputs
+from spdpose.runtime.onnx_session import open_model
 
 from .onnx_models import build_tiny_deformnet
 

@@ -8,12 +8,12 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from spdpose.camera import PRESETS  # noqa: E402
-from spdpose.deformnet import DeformNetSession  # noqa: E402
-from spdpose.detections import detections_from_files  # noqa: E402
-from spdpose.outputs import read_ply_points  # noqa: E402
-from spdpose.pipeline import load_frame  # noqa: E402
-from spdpose.preprocess import prepare_instance  # noqa: E402
+from spdpose.detect.detection import detections_from_files  # noqa: E402
+from spdpose.geometry.camera import PRESETS  # noqa: E402
+from spdpose.io.outputs import read_ply_points  # noqa: E402
+from spdpose.pipeline.deformnet import DeformNetSession  # noqa: E402
+from spdpose.pipeline.predictor import load_frame  # noqa: E402
+from spdpose.pipeline.preprocess import prepare_instance  # noqa: E402
 from spdpose.train.network import DeformNet, DeformNetConfig  # noqa: E402
 
 from .cli_runner import run_cli  # noqa: E402
@@ -176,7 +176,7 @@ def test_pickle_that_runs_code_is_refused(tmp_path):
 
 
 def test_models_reports_the_official_compute(exported, tmp_path):
-    from spdpose.model_info import inspect_model
+    from spdpose.models.info import inspect_model
 
     # the default export computes only the selected category's rows of the last two layers:
     # 5 x 1024 assignment rows and 5 x 3 deformation rows of 256 inputs fewer, over 1024 points

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from spdpose.errors import InputError
-from spdpose.images import decode_camera25_depth, read_depth, read_rgb
+from spdpose.io.images import decode_camera25_depth, read_depth, read_rgb
 
 from .conftest import shared_data
 

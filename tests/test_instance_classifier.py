@@ -9,19 +9,19 @@ import shutil
 import numpy as np
 import pytest
 
-from spdpose.camera import Intrinsics
-from spdpose.detections import Detection
-from spdpose.errors import InputError
-from spdpose.images import read_depth, read_rgb
-from spdpose.instance_classifier import (
+from spdpose.detect.classifier import (
     ClassifierSpec,
     encode_instance,
     instance_inputs,
     load_classifier,
     softmax,
 )
-from spdpose.nocs_files import read_instance_mask
-from spdpose.preprocess import crop_window, mask_bbox, sample_choose, valid_indices
+from spdpose.detect.detection import Detection
+from spdpose.errors import InputError
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.images import read_depth, read_rgb
+from spdpose.io.nocs_files import read_instance_mask
+from spdpose.pipeline.preprocess import crop_window, mask_bbox, sample_choose, valid_indices
 
 from .cli_runner import run_cli
 from .precision_check import assert_bf16_follows_fp32
@@ -76,8 +76,8 @@ def scenes(tmp_path_factory):
 
 def _segmenter_copy(folder, name=None):
     """A copy of the bundled segmenter whose metadata names ``name`` (None: no classifier)."""
-    from spdpose.model_info import set_model_metadata
     from spdpose.models import default_segmenter
+    from spdpose.models.info import set_model_metadata
 
     seg = folder / "seg.onnx"
     shutil.copy(default_segmenter(), seg)
@@ -230,8 +230,8 @@ def test_classifier_refuses_other_models_and_bad_options(trained, tiny_model, tm
 
 
 def test_segmenter_uses_the_classifier_its_metadata_names(scenes, trained):
-    from spdpose.rgbd_segmenter import instances_from_logits
-    from spdpose.segment import open_segmenter
+    from spdpose.detect.registry import open_segmenter
+    from spdpose.detect.rgbd import instances_from_logits
 
     seg = open_segmenter(trained.parent / "seg.onnx")
     plain = open_segmenter(seg.path, use_classifier=False)
@@ -265,7 +265,7 @@ def test_segmenter_uses_the_classifier_its_metadata_names(scenes, trained):
 
 
 def test_segmenter_refuses_a_missing_or_escaping_classifier(tmp_path):
-    from spdpose.segment import open_segmenter
+    from spdpose.detect.registry import open_segmenter
 
     with pytest.raises(InputError, match="instance classifier cls.onnx is missing"):
         open_segmenter(_segmenter_copy(tmp_path, "cls.onnx"))

@@ -13,9 +13,9 @@ import pytest
 torch = pytest.importorskip("torch")
 torchvision = pytest.importorskip("torchvision")
 
-from spdpose.images import read_rgb  # noqa: E402
-from spdpose.results import frame_schema  # noqa: E402
-from spdpose.segment import OnnxSegmenter  # noqa: E402
+from spdpose.detect.onnx_segmenter import OnnxSegmenter  # noqa: E402
+from spdpose.io.images import read_rgb  # noqa: E402
+from spdpose.io.results import frame_schema  # noqa: E402
 
 from .cli_runner import run_cli  # noqa: E402
 

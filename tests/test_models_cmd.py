@@ -3,7 +3,7 @@ import json
 import pytest
 
 from spdpose.errors import InputError
-from spdpose.model_info import inspect_model
+from spdpose.models.info import inspect_model
 
 from .cli_runner import run_cli
 
@@ -59,7 +59,7 @@ def test_not_a_model(tmp_path):
 def test_set_model_metadata_keeps_other_entries_and_refuses_a_non_model(tiny_model, tmp_path):
     import shutil
 
-    from spdpose.model_info import set_model_metadata
+    from spdpose.models.info import set_model_metadata
 
     copy = tmp_path / "m.onnx"
     shutil.copy(tiny_model, copy)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from spdpose.errors import InputError
-from spdpose.nocs_files import (
+from spdpose.io.nocs_files import (
     decode_nocs_map,
     encode_nocs_map,
     instance_ids,

@@ -193,8 +193,8 @@ def _large_logit_export(kind, out):
     """Export a He-initialised segmenter or classifier whose last layers are scaled by 1e4;
     returns the largest |logit| PyTorch gives on a random input of the checked size.
     """
-    from spdpose.instance_classifier import ClassifierSpec
-    from spdpose.rgbd_segmenter import RgbdInputSpec
+    from spdpose.detect.classifier import ClassifierSpec
+    from spdpose.detect.rgbd import RgbdInputSpec
     from spdpose.train.classifier import InstanceClassifierNet, export_classifier
     from spdpose.train.segmenter import RgbdSegNet, export_segmenter
 

@@ -7,14 +7,14 @@ import jsonschema
 import numpy as np
 import pytest
 
-from spdpose.align import ransac_umeyama
-from spdpose.camera import PRESETS
-from spdpose.deformnet import DeformNetSession
-from spdpose.detections import detections_from_files
-from spdpose.outputs import read_ply_points
-from spdpose.pipeline import Predictor, load_frame
-from spdpose.preprocess import prepare_instance
-from spdpose.results import frame_schema
+from spdpose.detect.detection import detections_from_files
+from spdpose.geometry.align import ransac_umeyama
+from spdpose.geometry.camera import PRESETS
+from spdpose.io.outputs import read_ply_points
+from spdpose.io.results import frame_schema
+from spdpose.pipeline.deformnet import DeformNetSession
+from spdpose.pipeline.predictor import Predictor, load_frame
+from spdpose.pipeline.preprocess import prepare_instance
 
 from .cli_runner import run_cli
 from .onnx_models import build_tiny_deformnet, tiny_forward_numpy, tiny_priors
@@ -137,7 +137,7 @@ def test_wrong_models_are_refused(tmp_path, change, message):
 def test_assignment_product_equals_softmax_then_product():
     """The fused product equals softmax(A) @ M computed step by step in float64, also for
     logits far outside exp's float32 range (the row maximum is subtracted first)."""
-    from spdpose.deformnet import assignment_product
+    from spdpose.pipeline.deformnet import assignment_product
 
     rng = np.random.default_rng(4)
     for scale in (1.0, 40.0, 500.0):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from spdpose.categories import SYMMETRIC
-from spdpose.results import frame_schema
-from spdpose.rotations import axis_angle_deg, rotation_angle_deg
+from spdpose.geometry.rotations import axis_angle_deg, rotation_angle_deg
+from spdpose.io.results import frame_schema
 
 from .cli_runner import run_cli
 

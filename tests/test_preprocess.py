@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from spdpose.camera import Intrinsics
-from spdpose.preprocess import (
+from spdpose.geometry.camera import Intrinsics
+from spdpose.pipeline.preprocess import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     Window,

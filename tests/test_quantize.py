@@ -8,9 +8,9 @@ import numpy as np
 import onnx
 import pytest
 
-from spdpose.deformnet import DeformNetSession
 from spdpose.errors import InputError
-from spdpose.quantize import quantize_deformnet
+from spdpose.models.quantize import quantize_deformnet
+from spdpose.pipeline.deformnet import DeformNetSession
 
 from .cli_runner import run_cli
 from .onnx_models import build_tiny_deformnet

@@ -1,4 +1,4 @@
-"""Pose refinement after RANSAC-Umeyama (spdpose.refine) and its place in the pipeline."""
+"""Pose refinement after RANSAC-Umeyama (spdpose.pipeline.refine) and its place in the pipeline."""
 
 from __future__ import annotations
 
@@ -10,23 +10,23 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from spdpose.align import Similarity
-from spdpose.camera import Intrinsics, backproject, preset
 from spdpose.categories import category_of
-from spdpose.detections import Detection, detections_from_files
+from spdpose.detect.detection import Detection, detections_from_files
 from spdpose.errors import InputError
 from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.evaluation.per_object import object_errors
 from spdpose.evaluation.readers import document_instances, nocs_label_instances
+from spdpose.geometry.align import Similarity
+from spdpose.geometry.camera import Intrinsics, backproject, preset
+from spdpose.geometry.rotations import rotation_angle_deg
+from spdpose.io.nocs_files import read_nocs_map
+from spdpose.io.results import frame_schema
+from spdpose.io.safe_pickle import load_pickle
 from spdpose.models import default_deformnet
-from spdpose.nocs_files import read_nocs_map
-from spdpose.pipeline import Predictor, load_frame
-from spdpose.preprocess import Window, mask_bbox
-from spdpose.refine import _fit, free_space_violation, instance_points, refine_pose
-from spdpose.refine_options import RefineSettings, refine_settings
-from spdpose.results import frame_schema
-from spdpose.rotations import rotation_angle_deg
-from spdpose.safe_pickle import load_pickle
+from spdpose.pipeline.predictor import Predictor, load_frame
+from spdpose.pipeline.preprocess import Window, mask_bbox
+from spdpose.pipeline.refine import _fit, free_space_violation, instance_points, refine_pose
+from spdpose.pipeline.refine_options import RefineSettings, refine_settings
 from tests.cli_runner import run_cli
 from tests.conftest import shared_data
 from tests.scenes import Box, render, rotation_xyz

@@ -7,15 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from spdpose.detect.onnx_segmenter import OnnxSegmenter
+from spdpose.detect.registry import open_segmenter
+from spdpose.detect.rgbd import RgbdInputSpec, depth_edges, encode_input, instances_from_logits, resize_frame
 from spdpose.errors import InputError
-from spdpose.rgbd_segmenter import (
-    RgbdInputSpec,
-    depth_edges,
-    encode_input,
-    instances_from_logits,
-    resize_frame,
-)
-from spdpose.segment import OnnxSegmenter, open_segmenter
 
 from .cli_runner import run_cli
 from .precision_check import assert_bf16_follows_fp32
@@ -124,7 +119,7 @@ def test_train_segmenter_command_and_detection(two_scenes, tmp_path):
     np.testing.assert_allclose([float(v) for v in logged[0].split()[-7:]], expected, atol=1e-3)
     seg = open_segmenter(out)
     assert seg.needs_depth and seg.categories[0] == "bottle" and seg.spec.input_scale == 0.5
-    from spdpose.images import read_depth, read_rgb
+    from spdpose.io.images import read_depth, read_rgb
 
     rgb = read_rgb(scenes / "0000_color.png")
     depth = read_depth(scenes / "0000_depth.png").metres

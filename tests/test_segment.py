@@ -6,10 +6,11 @@ import pickle
 import numpy as np
 import pytest
 
+from spdpose.detect.files import load_detections, rle_decode, rle_encode
+from spdpose.detect.onnx_segmenter import OnnxSegmenter
 from spdpose.errors import InputError
-from spdpose.nocs_files import read_instance_mask
-from spdpose.preprocess import mask_bbox
-from spdpose.segment import OnnxSegmenter, load_detections, rle_decode, rle_encode
+from spdpose.io.nocs_files import read_instance_mask
+from spdpose.pipeline.preprocess import mask_bbox
 
 from .cli_runner import run_cli
 from .conftest import shared_data
@@ -30,7 +31,7 @@ def test_rle_round_trip_and_hand_example():
 
 
 def test_segmenter_detections(box_scene, scene_segmenter):
-    from spdpose.images import read_rgb
+    from spdpose.io.images import read_rgb
 
     seg = OnnxSegmenter(scene_segmenter)
     dets = seg.detect(read_rgb(box_scene["rgb"]), score_threshold=0.5)

@@ -9,7 +9,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from spdpose.deformnet import DeformNetSession  # noqa: E402
+from spdpose.pipeline.deformnet import DeformNetSession  # noqa: E402
 from spdpose.train.chamfer import chamfer_torch  # noqa: E402
 from spdpose.train.deformnet_data import build_instances, describe_key_change, symmetry_map  # noqa: E402
 from spdpose.train.deformnet_train import (  # noqa: E402

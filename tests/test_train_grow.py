@@ -9,7 +9,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from spdpose.deformnet import DeformNetSession  # noqa: E402
+from spdpose.pipeline.deformnet import DeformNetSession  # noqa: E402
 from spdpose.train.deformnet_train import LITE_CONFIG  # noqa: E402
 from spdpose.train.grow import grow_checkpoint, grow_state, grown_config  # noqa: E402
 from spdpose.train.network import DeformNet, DeformNetConfig  # noqa: E402

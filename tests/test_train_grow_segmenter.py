@@ -11,8 +11,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from spdpose.categories import CATEGORIES  # noqa: E402
-from spdpose.model_info import inspect_model  # noqa: E402
-from spdpose.segment import open_segmenter  # noqa: E402
+from spdpose.detect.registry import open_segmenter  # noqa: E402
+from spdpose.models.info import inspect_model  # noqa: E402
 from spdpose.train.grow_segmenter import (  # noqa: E402
     grow_segmenter_checkpoint,
     grow_segnet_state,
@@ -164,7 +164,7 @@ def test_grow_then_train_segmenter_trains_the_widened_network(tmp_path):
     assert saved["grown_from"]["step"] == 1 and saved["config"] == WIDER.to_dict()
     # the widened file answers like any segmenter file
     seg = open_segmenter(wide)
-    from spdpose.images import read_depth, read_rgb
+    from spdpose.io.images import read_depth, read_rgb
 
     dets = seg.detect(read_rgb(scenes / "0000_color.png"),
                       read_depth(scenes / "0000_depth.png").metres, score_threshold=0.0)

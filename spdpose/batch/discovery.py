@@ -34,7 +34,7 @@ from pathlib import Path, PurePosixPath
 
 from spdpose.batch.types import FrameTask
 from spdpose.errors import InputError
-from spdpose.outputs import frame_stem
+from spdpose.io.outputs import frame_stem
 
 COLOUR_EXTS = (".png", ".jpg", ".jpeg")
 DEPTH_EXTS = (".png", ".npy")

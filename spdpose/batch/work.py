@@ -1,8 +1,8 @@
 """The per-frame work of a batch, the same in every engine: a :class:`FrameWorker` holds one
-:class:`~spdpose.pipeline.Predictor` and turns a :class:`FrameTask` into a
+:class:`~spdpose.pipeline.predictor.Predictor` and turns a :class:`FrameTask` into a
 :class:`FrameOutcome`, writing the frame's files when the batch has an output folder.
 
-A frame is run exactly as ``spdpose predict`` runs it (:func:`spdpose.jobs.predict_files` with
+A frame is run exactly as ``spdpose predict`` runs it (:func:`spdpose.pipeline.jobs.predict_files` with
 the same options, paths and seed), so its JSON is byte-identical to ``predict``'s with
 ``--no-timings``.
 """
@@ -14,13 +14,15 @@ from collections import Counter
 from pathlib import Path
 
 from spdpose.batch.types import FrameOutcome, FrameTask, IntrinsicsSpec, WorkConfig
-from spdpose.camera import Intrinsics, resolve_intrinsics
+from spdpose.detect.onnx_segmenter import Segmenter
+from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
-from spdpose.jobs import FrameFiles, predict_files
-from spdpose.nocs_files import companion_file
-from spdpose.outputs import OutputOptions, write_files_atomically
-from spdpose.pipeline import Predictor
-from spdpose.segment import Segmenter, open_segmenter
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.intrinsics import resolve_intrinsics
+from spdpose.io.nocs_files import companion_file
+from spdpose.io.outputs import OutputOptions, write_files_atomically
+from spdpose.pipeline.jobs import FrameFiles, predict_files
+from spdpose.pipeline.predictor import Predictor
 
 _NO_DETECTIONS = ("no detections: without --segmenter, batch reads NNNN_mask.png and "
                   "NNNN_meta.txt beside an NNNN_color.png")

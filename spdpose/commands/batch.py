@@ -19,7 +19,7 @@ from spdpose.commands.common import (
     user_errors,
 )
 from spdpose.errors import InputError
-from spdpose.refine_options import refine_settings
+from spdpose.pipeline.refine_options import refine_settings
 
 
 def _tasks(source: str, pattern: str | None, out_dir: Path | None, console):
@@ -143,11 +143,11 @@ def register(app: typer.Typer) -> None:
                                   fx, fy, cx, cy)
             fixed_intrinsics(spec)  # bad options are a usage error before anything runs
             if model is not None:
-                from spdpose.deformnet import DeformNetSession
+                from spdpose.pipeline.deformnet import DeformNetSession
 
                 DeformNetSession(model, threads=1, device=device)  # bad model: usage error
             if segmenter is not None:
-                from spdpose.segment import open_segmenter
+                from spdpose.detect.registry import open_segmenter
 
                 open_segmenter(segmenter, threads=1)
             config = WorkConfig(

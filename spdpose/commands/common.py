@@ -93,7 +93,7 @@ def check_output_and_detection_options(ply_frame: str, score_threshold: float | 
 
 
 #: The smallest ``--max-window``: a square of 6 x 6 px holds the 32 valid pixels an instance
-#: needs (``spdpose.preprocess.MIN_POINTS``).
+#: needs (``spdpose.pipeline.preprocess.MIN_POINTS``).
 MIN_WINDOW = 6
 
 

@@ -16,7 +16,7 @@ _SCOPE_HELP = ("Part of the network made int8: backbone (the ResNet; the scope t
 
 def _quantize(console, model: Path, out: Path, frames: int, method: str, scope: str) -> None:
     """Write the int8 version of a float32 DeformNet file and say what it is."""
-    from spdpose.quantize import quantize_deformnet
+    from spdpose.models.quantize import quantize_deformnet
 
     rep = quantize_deformnet(model, out, frames=frames, method=method, scope=scope)
     console.print(

@@ -52,8 +52,8 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
     ) -> None:
         """List the bundled models, or describe one model file (kind, categories, sizes, GFLOP)."""
-        from spdpose.model_info import inspect_model
         from spdpose.models import bundled_models
+        from spdpose.models.info import inspect_model
 
         console = stderr_console()
         with user_errors(console):

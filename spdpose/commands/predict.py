@@ -9,7 +9,6 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from spdpose.camera import resolve_intrinsics
 from spdpose.commands import common
 from spdpose.commands.common import (
     check_output_and_detection_options,
@@ -19,7 +18,8 @@ from spdpose.commands.common import (
     user_errors,
 )
 from spdpose.errors import InputError
-from spdpose.refine_options import refine_settings
+from spdpose.io.intrinsics import resolve_intrinsics
+from spdpose.pipeline.refine_options import refine_settings
 
 
 def _print_table(console, result) -> None:
@@ -93,10 +93,10 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
     ) -> None:
         """Estimate pose, metric size and shape of every detected object in one RGB-D frame."""
-        from spdpose.jobs import FrameFiles, predict_files
-        from spdpose.outputs import OutputOptions, write_files_atomically
-        from spdpose.pipeline import Predictor
-        from spdpose.segment import open_segmenter
+        from spdpose.detect.registry import open_segmenter
+        from spdpose.io.outputs import OutputOptions, write_files_atomically
+        from spdpose.pipeline.jobs import FrameFiles, predict_files
+        from spdpose.pipeline.predictor import Predictor
 
         console = stderr_console(quiet)
         with user_errors(console):

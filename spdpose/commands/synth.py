@@ -16,10 +16,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from typer.core import TyperGroup
 
-from spdpose.camera import PRESETS, Intrinsics, load_intrinsics, preset
 from spdpose.categories import CATEGORIES
 from spdpose.commands.common import stderr_console, user_errors
 from spdpose.errors import InputError
+from spdpose.geometry.camera import PRESETS, Intrinsics, preset
+from spdpose.io.intrinsics import load_intrinsics
 
 
 class _ScenesByDefault(TyperGroup):

@@ -362,7 +362,7 @@ def register(app: typer.Typer) -> None:
             from spdpose.train import require_torch
 
             require_torch()
-            from spdpose.rgbd_segmenter import RgbdInputSpec
+            from spdpose.detect.rgbd import RgbdInputSpec
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.segmenter import (
                 SegSettings,
@@ -444,7 +444,7 @@ def register(app: typer.Typer) -> None:
 
             require_torch()
             from spdpose.categories import CATEGORIES
-            from spdpose.instance_classifier import ClassifierSpec
+            from spdpose.detect.classifier import ClassifierSpec
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.classifier import (
                 ClassifierSettings,
@@ -459,7 +459,7 @@ def register(app: typer.Typer) -> None:
             label = _check_precision_and_threads(precision, threads)
             _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
-                from spdpose.rgbd_segmenter import check_attachable
+                from spdpose.detect.rgbd import check_attachable
 
                 check_attachable(attach_to, output)  # refused before training
             ckpt = checkpoint or output.with_suffix(".pt")
@@ -491,7 +491,7 @@ def register(app: typer.Typer) -> None:
             diff = export_classifier(net, output, spec, name=output.stem, training=training)
             say(f"wrote {output} (verified against PyTorch: {diff:.2g})")
             if attach_to is not None:
-                from spdpose.rgbd_segmenter import attach_classifier
+                from spdpose.detect.rgbd import attach_classifier
 
                 attach_classifier(attach_to, output)
                 say(f"{attach_to} now classifies its instances with {output.name}")

@@ -3,7 +3,7 @@
 Modules: :mod:`~spdpose.evaluation.boxes` (the IoU modes), :mod:`~spdpose.evaluation.criteria`
 (per-pair IoU, degrees and cm, computed once), :mod:`~spdpose.evaluation.ap` (matching, AP and
 accuracy), :mod:`~spdpose.evaluation.readers` (predictions and ground truth),
-:mod:`~spdpose.safe_pickle` (the restricted unpickler),
+:mod:`~spdpose.io.safe_pickle` (the restricted unpickler),
 :mod:`~spdpose.evaluation.errors` (by how much the scored pairs miss) and
 :mod:`~spdpose.evaluation.report` (table, JSON and plot).
 """

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from spdpose.camera import Intrinsics, backproject
 from spdpose.evaluation.criteria import similarity_scale
+from spdpose.geometry.camera import Intrinsics, backproject
 
 
 def masks_from_boxes(depth_m: np.ndarray, intrinsics: Intrinsics, srt: np.ndarray,

@@ -27,8 +27,8 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
-from spdpose.json_input import parse_json, read_json
-from spdpose.safe_pickle import load_pickle
+from spdpose.io.json_input import parse_json, read_json
+from spdpose.io.safe_pickle import load_pickle
 
 FRAME_SCHEMA = "spdpose.frame/1"
 _RESULT_KEYS = ("gt_class_ids", "gt_RTs", "gt_scales", "pred_class_ids", "pred_scores",

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-from spdpose.camera import Intrinsics, backproject
+from spdpose.geometry.camera import Intrinsics, backproject
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES, class_id
-from spdpose.nocs_files import MetaEntry, encode_nocs_map
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.nocs_files import MetaEntry, encode_nocs_map
 from spdpose.synth.mesh import sample_surface
 from spdpose.synth.render import Renderer
 from spdpose.synth.scene import Scene, SceneConfig, sample_scene

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from spdpose.camera import Intrinsics
+from spdpose.geometry.camera import Intrinsics
 from spdpose.synth.mesh import vertex_normals
 from spdpose.synth.scene import Lighting, SceneItem
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES
+from spdpose.geometry.camera import Intrinsics
 from spdpose.synth.materials import Material, random_color, random_material
 from spdpose.synth.mesh import Mesh, box, lathe
 from spdpose.synth.shapes import Shape, make_shape

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from spdpose.align import ransac_umeyama
-from spdpose.camera import backproject, load_intrinsics
 from spdpose.categories import SYMMETRIC
-from spdpose.images import read_depth
-from spdpose.nocs_files import instance_ids, read_instance_mask, read_meta, read_nocs_map
+from spdpose.geometry.align import ransac_umeyama
+from spdpose.geometry.camera import backproject
+from spdpose.io.images import read_depth
+from spdpose.io.intrinsics import load_intrinsics
+from spdpose.io.nocs_files import instance_ids, read_instance_mask, read_meta, read_nocs_map
 
 
 @dataclass(frozen=True)

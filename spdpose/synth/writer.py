@@ -12,8 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics
-from spdpose.nocs_files import MetaEntry, write_meta
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.nocs_files import MetaEntry, write_meta
 from spdpose.synth.mesh import Mesh
 
 #: Version of the generator; goes into every label (bump when outputs change for a seed).
@@ -78,7 +78,7 @@ def write_frame_files(folder: Path, index: int, color_rgb: np.ndarray, depth_mm:
         color_rgb: (H, W, 3) uint8 RGB.
         depth_mm: (H, W) uint16 millimetres (0 = missing).
         mask_bgr: (H, W, 3) uint8 instance mask, id in channel 2, 255 background.
-        coord_bgr: (H, W, 3) uint8 NOCS map as :func:`spdpose.nocs_files.encode_nocs_map` gives.
+        coord_bgr: (H, W, 3) uint8 NOCS map as :func:`spdpose.io.nocs_files.encode_nocs_map` gives.
         meta: the ``_meta.txt`` lines.
         label: the ``_label.json`` document.
         png_level: zlib level 0..9 for the PNGs.

@@ -1,4 +1,4 @@
-"""The light instance classifier (:mod:`spdpose.instance_classifier`): its network, training
+"""The light instance classifier (:mod:`spdpose.detect.classifier`): its network, training
 batches and loop, and export.
 
 It trains on the DeformNet's instance cache (:func:`spdpose.train.deformnet_data.build_instances`:
@@ -21,7 +21,7 @@ from torch import nn
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
 from spdpose.categories import CATEGORIES
-from spdpose.instance_classifier import (
+from spdpose.detect.classifier import (
     CONTRACT_VERSION,
     INPUT_NAMES,
     KIND,
@@ -29,7 +29,7 @@ from spdpose.instance_classifier import (
     ClassifierSpec,
     encode_instance,
 )
-from spdpose.preprocess import normalise_crop, sample_choose
+from spdpose.pipeline.preprocess import normalise_crop, sample_choose
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.onnx_export import export_verified

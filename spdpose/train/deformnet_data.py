@@ -1,7 +1,7 @@
 """Training samples for DeformNet, cut once from ``spdpose synth`` scenes and kept in memory.
 
 Training on two CPU cores cannot afford decoding PNGs in the loop, so every labelled instance of
-a scene folder is pre-processed once, with the inference rules of :mod:`spdpose.preprocess`
+a scene folder is pre-processed once, with the inference rules of :mod:`spdpose.pipeline.preprocess`
 (square window, valid pixels, colour crop, ``choose`` re-mapped into the crop), into fixed-size
 arrays saved as ``.npy`` files in a cache folder. The training loop then only samples pixels,
 jitters and stacks.
@@ -23,12 +23,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics, backproject
 from spdpose.categories import CATEGORIES, SYMMETRIC
 from spdpose.errors import InputError
-from spdpose.images import read_depth, read_rgb
-from spdpose.nocs_files import read_instance_mask, read_nocs_map
-from spdpose.preprocess import MIN_POINTS, crop_window, mask_bbox, remap_choose, valid_indices
+from spdpose.geometry.camera import Intrinsics, backproject
+from spdpose.io.images import read_depth, read_rgb
+from spdpose.io.nocs_files import read_instance_mask, read_nocs_map
+from spdpose.pipeline.preprocess import MIN_POINTS, crop_window, mask_bbox, remap_choose, valid_indices
 
 #: Version of the cache layout; a cache of another version is rebuilt.
 CACHE_VERSION = 1

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
-from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from spdpose.pipeline.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.network import DeformNet, DeformNetConfig

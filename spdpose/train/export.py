@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from spdpose.categories import CATEGORIES
-from spdpose.deformnet import INPUT_NAMES, OUTPUT_NAMES, contract_metadata
 from spdpose.errors import InputError
-from spdpose.images import load_npy
+from spdpose.io.images import load_npy
+from spdpose.pipeline.deformnet import INPUT_NAMES, OUTPUT_NAMES, contract_metadata
 from spdpose.train import require_torch
 
 #: The DeformNet export's absolute term of the verification criterion (with the relative term

@@ -17,7 +17,7 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError, SpdposeError
-from spdpose.outputs import umask_mode
+from spdpose.io.outputs import umask_mode
 from spdpose.train.export import load_state_dict
 
 #: torchvision's COCO label ids of the classes that map to our categories.

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from spdpose.errors import InputError
-from spdpose.outputs import umask_mode
+from spdpose.io.outputs import umask_mode
 
 #: A verified export's criterion, per output: max |onnxruntime - PyTorch| <= atol + rtol * the
 #: output's largest |PyTorch value|. float32 rounding differs between the two runtimes in

@@ -20,7 +20,7 @@ from torch import nn
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
-from spdpose.images import load_npy
+from spdpose.io.images import load_npy
 from spdpose.train.chamfer import chamfer_numpy, chamfer_torch
 from spdpose.train.precision import autocast, check_precision
 

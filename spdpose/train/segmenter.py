@@ -1,8 +1,8 @@
 """The light RGB-D segmenter: a small encoder-decoder, its training data and loop, and export.
 
-The network sees the frame at half resolution (:class:`spdpose.rgbd_segmenter.RgbdInputSpec`)
+The network sees the frame at half resolution (:class:`spdpose.detect.rgbd.RgbdInputSpec`)
 and predicts, per pixel, background or one of the six categories and whether the pixel lies on
-an instance's boundary; :mod:`spdpose.rgbd_segmenter` turns that into instances. Trained with
+an instance's boundary; :mod:`spdpose.detect.rgbd` turns that into instances. Trained with
 cross-entropy (categories) plus weighted binary cross-entropy (boundaries) on ``spdpose synth``
 scenes, whose masks give both targets.
 """
@@ -21,10 +21,7 @@ from torch import nn
 from torch.nn import functional as F  # noqa: N812 - the usual alias
 
 from spdpose.categories import CATEGORIES
-from spdpose.errors import InputError
-from spdpose.images import read_depth, read_rgb
-from spdpose.nocs_files import read_instance_mask
-from spdpose.rgbd_segmenter import (
+from spdpose.detect.rgbd import (
     CONTRACT_VERSION,
     INPUT_NAME,
     KIND,
@@ -33,6 +30,9 @@ from spdpose.rgbd_segmenter import (
     encode_input,
     resize_frame,
 )
+from spdpose.errors import InputError
+from spdpose.io.images import read_depth, read_rgb
+from spdpose.io.nocs_files import read_instance_mask
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
 from spdpose.train.onnx_export import export_verified

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spdpose.camera import PRESETS
+from spdpose.geometry.camera import PRESETS
 
 from ..scenes import standard_scene, write_frame
 

@@ -15,7 +15,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from spdpose.results import frame_schema
+from spdpose.io.results import frame_schema
 
 from ..cli_runner import run_cli
 

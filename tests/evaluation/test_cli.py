@@ -6,7 +6,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from spdpose.results import frame_schema
+from spdpose.io.results import frame_schema
 
 from ..cli_runner import run_cli
 from .conftest import frame_document, object_entry, write_scene_set

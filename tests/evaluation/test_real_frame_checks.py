@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spdpose.camera import Intrinsics, preset
 from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.evaluation.per_object import object_errors
 from spdpose.evaluation.readers import Instances
@@ -17,6 +16,7 @@ from spdpose.evaluation.support import (
     support_plane,
     tilt_degrees,
 )
+from spdpose.geometry.camera import Intrinsics, preset
 from tests.scenes import Box, render, rotation_xyz
 
 INTR = preset("real275")

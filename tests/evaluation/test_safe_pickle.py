@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from spdpose.errors import InputError
-from spdpose.safe_pickle import load_pickle
+from spdpose.io.safe_pickle import load_pickle
 
 from ..conftest import shared_data
 

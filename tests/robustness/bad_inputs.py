@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import onnx
 
-from spdpose.segment import rle_encode
+from spdpose.detect.files import rle_encode
 
 from ..onnx_models import build_colour_segmenter, build_tiny_deformnet
 
@@ -574,8 +574,8 @@ def _segmenter_naming(tmp: Path, classifier: str) -> Path:
     """A copy of the bundled RGB-D segmenter whose metadata names ``classifier``."""
     import shutil
 
-    from spdpose.model_info import set_model_metadata
     from spdpose.models import default_segmenter
+    from spdpose.models.info import set_model_metadata
 
     path = tmp / "seg.onnx"
     shutil.copy(default_segmenter(), path)

@@ -12,10 +12,10 @@ import jsonschema
 import numpy as np
 import pytest
 
-from spdpose.camera import PRESETS
-from spdpose.nocs_files import read_instance_mask
-from spdpose.results import frame_schema
-from spdpose.segment import rle_encode
+from spdpose.detect.files import rle_encode
+from spdpose.geometry.camera import PRESETS
+from spdpose.io.nocs_files import read_instance_mask
+from spdpose.io.results import frame_schema
 
 from ..cli_runner import run_cli
 from ..scenes import Box, rotation_xyz, unit_extent, write_frame

@@ -13,13 +13,13 @@ import struct
 import numpy as np
 import pytest
 
-from spdpose.camera import load_intrinsics
-from spdpose.detections import detections_from_files
+from spdpose.detect.detection import detections_from_files
+from spdpose.detect.files import load_detections
 from spdpose.errors import InputError
-from spdpose.images import read_depth, read_rgb
-from spdpose.nocs_files import read_instance_mask
-from spdpose.safe_pickle import load_pickle
-from spdpose.segment import load_detections
+from spdpose.io.images import read_depth, read_rgb
+from spdpose.io.intrinsics import load_intrinsics
+from spdpose.io.nocs_files import read_instance_mask
+from spdpose.io.safe_pickle import load_pickle
 
 # PNGs of 16x12 whose later chunk claims 3.3 GB, 3.6 GB and 4.3 GB (libFuzzer: out-of-memory,
 # OpenCV 5.1 allocates a chunk's declared length); the third hides behind an IEND with data.
@@ -219,7 +219,7 @@ def test_restricted_unpickler_still_reads_numpy_at_every_protocol(tmp_path, prot
 def test_oversized_model_file_is_refused_before_reading(tmp_path):
     # a sparse file: 2 GiB + 1 byte on disk costs nothing, and reading it whole would
     from spdpose.errors import InputError
-    from spdpose.onnx_session import MAX_MODEL_BYTES, open_model
+    from spdpose.runtime.onnx_session import MAX_MODEL_BYTES, open_model
 
     big = tmp_path / "big.onnx"
     with big.open("wb") as fh:

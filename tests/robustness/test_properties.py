@@ -14,12 +14,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from spdpose.align import ransac_umeyama, umeyama
-from spdpose.camera import Intrinsics, load_intrinsics
 from spdpose.errors import InputError
-from spdpose.images import read_depth, read_rgb
-from spdpose.nocs_files import read_instance_mask, read_meta, read_nocs_map
-from spdpose.preprocess import (
+from spdpose.geometry.align import ransac_umeyama, umeyama
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.images import read_depth, read_rgb
+from spdpose.io.intrinsics import load_intrinsics
+from spdpose.io.nocs_files import read_instance_mask, read_meta, read_nocs_map
+from spdpose.pipeline.preprocess import (
     MIN_POINTS,
     crop_window,
     mask_bbox,

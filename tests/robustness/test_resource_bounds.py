@@ -48,9 +48,9 @@ PROBE = textwrap.dedent("""
         raise RuntimeError("no VmHWM")
 
     from spdpose.errors import InputError
-    from spdpose.images import read_depth, read_rgb
-    from spdpose.safe_pickle import load_pickle
-    from spdpose.segment import load_detections
+    from spdpose.io.images import read_depth, read_rgb
+    from spdpose.io.safe_pickle import load_pickle
+    from spdpose.detect.files import load_detections
     import numpy as np
 
     def control(path):

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from spdpose.camera import preset
 from spdpose.categories import CATEGORIES
-from spdpose.nocs_files import instance_ids, read_instance_mask, read_meta
+from spdpose.geometry.camera import preset
+from spdpose.io.nocs_files import instance_ids, read_instance_mask, read_meta
 from spdpose.synth import GeneratorConfig, generate_scenes, render_frame
 from spdpose.synth.render import Renderer
 from spdpose.synth.verify import check_frame

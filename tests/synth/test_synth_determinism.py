@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spdpose.camera import preset
+from spdpose.geometry.camera import preset
 from spdpose.synth import GeneratorConfig, generate_scenes
 
 

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from spdpose.blas_threads import SerialBlas
 from spdpose.errors import InputError
-from spdpose.onnx_session import open_model
+from spdpose.runtime.blas_threads import SerialBlas
+from spdpose.runtime.onnx_session import open_model
 
 KIND = "deformnet"
 CONTRACT_VERSION = 1
@@ -159,7 +159,7 @@ def append_nocs_outputs(model: bytes) -> bytes:
     (field 7) holding only nodes (``GraphProto`` field 1) and outputs (field 12) appends them
     to the file's graph. (Parsing with the ``onnx`` package would add its import, about 0.7 s
     here, to every command.) A graph without the contract's names fails to load, and
-    :func:`~spdpose.onnx_session.open_model` then runs the file unedited.
+    :func:`~spdpose.runtime.onnx_session.open_model` then runs the file unedited.
 
     Args:
         model: a serialised ONNX DeformNet with the contract's inputs and outputs.
@@ -255,7 +255,7 @@ class DeformNetSession:
             nocs, shape = self._session.run(list(APPENDED_OUTPUTS), feed)
             return DeformOutput(nocs=nocs, shape=shape)
         # One BLAS thread for the product below: idle OpenBLAS workers would spin on the cores
-        # that the next network run needs (spdpose.blas_threads).
+        # that the next network run needs (spdpose.runtime.blas_threads).
         with self._serial_blas():
             assign, deltas = self._session.run(list(OUTPUT_NAMES), feed)
             shape = prior + deltas

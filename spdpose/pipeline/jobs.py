@@ -6,14 +6,15 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from spdpose.camera import Intrinsics
-from spdpose.detections import detections_from_files
+from spdpose.detect.detection import detections_from_files
+from spdpose.detect.files import load_detections
+from spdpose.detect.onnx_segmenter import DEFAULT_SCORE_THRESHOLD, Segmenter
 from spdpose.errors import InputError
-from spdpose.nocs_files import companion_file, read_nocs_map
-from spdpose.outputs import OutputOptions, render_outputs
-from spdpose.pipeline import Predictor, load_frame
-from spdpose.results import FrameResult
-from spdpose.segment import DEFAULT_SCORE_THRESHOLD, Segmenter, load_detections
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.nocs_files import companion_file, read_nocs_map
+from spdpose.io.outputs import OutputOptions, render_outputs
+from spdpose.io.results import FrameResult
+from spdpose.pipeline.predictor import Predictor, load_frame
 
 
 @dataclass(frozen=True)
@@ -88,12 +89,12 @@ def predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsic
     and 0.5 for a detections file; the segmenter's entry in the result records the one used.
 
     Nothing is written: the caller stores the returned ``{file name: bytes}`` (the JSON last),
-    e.g. with :func:`spdpose.outputs.write_files_atomically`.
+    e.g. with :func:`spdpose.io.outputs.write_files_atomically`.
 
     Returns:
         The frame's result and its rendered files.
     """
-    # The whole frame, segmenter included, with one BLAS thread (spdpose.blas_threads).
+    # The whole frame, segmenter included, with one BLAS thread (spdpose.runtime.blas_threads).
     with predictor.serial_blas():
         return _predict_files(predictor, files, intrinsics, intrinsics_source, depth_scale, seed,
                               options, timings, segmenter, score_threshold, max_objects)

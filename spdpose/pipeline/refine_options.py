@@ -1,4 +1,4 @@
-"""The ``--refine`` values and the settings of the pose refinement (:mod:`spdpose.refine`).
+"""The ``--refine`` values and the settings of the pose refinement (:mod:`spdpose.pipeline.refine`).
 
 Apart from the refinement itself, so that the CLI can offer and check the option without loading
 Open3D at start-up.
@@ -21,7 +21,7 @@ DEFAULT_REFINE = REFINE_ICP
 
 @dataclass(frozen=True)
 class RefineSettings:
-    """How :func:`spdpose.refine.refine_pose` works; the defaults are the shipped ones
+    """How :func:`spdpose.pipeline.refine.refine_pose` works; the defaults are the shipped ones
     (docs/refine.md).
 
     Attributes:

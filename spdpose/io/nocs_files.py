@@ -15,7 +15,7 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError
-from spdpose.images import imread
+from spdpose.io.images import imread
 
 #: Mask values that mean "no instance".
 BACKGROUND_IDS = (0, 255)

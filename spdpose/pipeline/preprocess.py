@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics, backproject
+from spdpose.geometry.camera import Intrinsics, backproject
 
 #: ImageNet normalisation of the colour crop (RGB order).
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)

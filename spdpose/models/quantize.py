@@ -74,11 +74,11 @@ def calibration_feeds(model: str | Path, frames: int = CALIBRATION_FRAMES,
         folder: where to write them (default: a temporary folder, removed afterwards).
     """
     from spdpose.bench import frame_files, synth_frames
-    from spdpose.camera import load_intrinsics
-    from spdpose.deformnet import DeformNetSession
-    from spdpose.detections import detections_from_files
-    from spdpose.pipeline import load_frame
-    from spdpose.preprocess import prepare_instance
+    from spdpose.detect.detection import detections_from_files
+    from spdpose.io.intrinsics import load_intrinsics
+    from spdpose.pipeline.deformnet import DeformNetSession
+    from spdpose.pipeline.predictor import load_frame
+    from spdpose.pipeline.preprocess import prepare_instance
 
     session = DeformNetSession(model, threads=1)
     with tempfile.TemporaryDirectory(prefix="spdpose-calib-") as tmp:
@@ -151,9 +151,9 @@ def quantize_deformnet(model: str | Path, out: str | Path, *, frames: int = CALI
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
-    from spdpose.deformnet import INPUT_NAMES, KIND, OUTPUT_NAMES
-    from spdpose.model_info import load_onnx
-    from spdpose.outputs import umask_mode
+    from spdpose.io.outputs import umask_mode
+    from spdpose.models.info import load_onnx
+    from spdpose.pipeline.deformnet import INPUT_NAMES, KIND, OUTPUT_NAMES
 
     model, out = Path(model), Path(out)
     if method not in METHODS:

@@ -202,7 +202,7 @@ def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:
     """
     import onnx
 
-    from spdpose.outputs import write_files_atomically
+    from spdpose.io.outputs import write_files_atomically
 
     path = Path(path)
     model, _ = load_onnx(path)

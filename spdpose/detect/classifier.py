@@ -6,7 +6,7 @@ whole-frame network; on synthetic scenes it gives about one instance in seven th
 (mugs, cameras and cans confused) and drops as many for a split vote. This second stage looks at
 one instance at a time, as the classification head of a two-stage detector such as Mask R-CNN
 does, with the inputs DeformNet gets (the reference's square window, resized crop and valid
-pixels: :mod:`spdpose.preprocess`).
+pixels: :mod:`spdpose.pipeline.preprocess`).
 
 Contract (``spdpose.kind`` = ``instance-classifier``, models/README.md):
     inputs  ``image`` (B, 5, S, S) float32, S = ``spdpose.crop_size``: the ImageNet-normalised
@@ -30,12 +30,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES
-from spdpose.detections import Detection
+from spdpose.detect.detection import Detection
 from spdpose.errors import InputError
-from spdpose.onnx_session import OpenedModel
-from spdpose.preprocess import prepare_instance
+from spdpose.geometry.camera import Intrinsics
+from spdpose.pipeline.preprocess import prepare_instance
+from spdpose.runtime.onnx_session import OpenedModel
 
 KIND = "instance-classifier"
 CONTRACT_VERSION = 1
@@ -124,7 +124,7 @@ class InstanceClassifier:
     """A loaded instance classifier.
 
     Args:
-        opened: the model file opened by :func:`spdpose.onnx_session.open_model`.
+        opened: the model file opened by :func:`spdpose.runtime.onnx_session.open_model`.
     """
 
     def __init__(self, opened: OpenedModel):
@@ -194,6 +194,6 @@ class InstanceClassifier:
 
 def load_classifier(path: str | Path, threads: int = 0) -> InstanceClassifier:
     """Open an instance classifier file."""
-    from spdpose.onnx_session import open_model
+    from spdpose.runtime.onnx_session import open_model
 
     return InstanceClassifier(open_model(path, KIND, "an instance classifier", threads=threads))

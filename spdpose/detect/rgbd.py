@@ -26,14 +26,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics
 from spdpose.categories import CATEGORIES
-from spdpose.detections import Detection
+from spdpose.detect.classifier import InstanceClassifier, load_classifier
+from spdpose.detect.detection import Detection
+from spdpose.detect.onnx_segmenter import score_threshold_from_metadata
 from spdpose.errors import InputError
-from spdpose.instance_classifier import InstanceClassifier, load_classifier
-from spdpose.onnx_session import OpenedModel
-from spdpose.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
-from spdpose.segment import score_threshold_from_metadata
+from spdpose.geometry.camera import Intrinsics
+from spdpose.pipeline.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
+from spdpose.runtime.onnx_session import OpenedModel
 
 KIND = "segmenter-rgbd"
 CONTRACT_VERSION = 1
@@ -237,7 +237,7 @@ class RgbdSegmenter:
     """A loaded light RGB-D segmenter.
 
     Args:
-        opened: the model file opened by :func:`spdpose.onnx_session.open_model`.
+        opened: the model file opened by :func:`spdpose.runtime.onnx_session.open_model`.
     """
 
     def __init__(self, opened: OpenedModel, *, threads: int = 0, use_classifier: bool = True):
@@ -348,7 +348,7 @@ def attach_classifier(segmenter: str | Path, classifier: str | Path) -> None:
     Raises:
         InputError: either file is not of its kind, or they lie in different folders.
     """
-    from spdpose.model_info import set_model_metadata
+    from spdpose.models.info import set_model_metadata
 
     check_attachable(segmenter, classifier)
     load_classifier(classifier)
@@ -359,7 +359,7 @@ def check_attachable(segmenter: str | Path, classifier: str | Path) -> None:
     """``segmenter`` is an RGB-D segmenter file in the folder ``classifier`` is (or will be)
     written to: what :func:`attach_classifier` needs of it, checkable before training.
     """
-    from spdpose.onnx_session import open_model
+    from spdpose.runtime.onnx_session import open_model
 
     segmenter, classifier = Path(segmenter), Path(classifier)
     open_model(segmenter, KIND, "an RGB-D segmenter")
@@ -372,7 +372,7 @@ def load_rgbd_segmenter(path: str | Path, threads: int = 0, *, use_classifier: b
     """Open a light RGB-D segmenter file (and the instance classifier its metadata names,
     unless ``use_classifier`` is False).
     """
-    from spdpose.onnx_session import open_model
+    from spdpose.runtime.onnx_session import open_model
 
     return RgbdSegmenter(open_model(path, KIND, "an RGB-D segmenter", threads=threads),
                          threads=threads, use_classifier=use_classifier)

@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.camera import Intrinsics, project
 from spdpose.errors import InputError
-from spdpose.results import FrameResult, ObjectResult
+from spdpose.geometry.camera import Intrinsics, project
+from spdpose.io.results import FrameResult, ObjectResult
 
 _STEM_SUFFIX = re.compile(r"[_-](color|colour|rgb)$", re.IGNORECASE)
 

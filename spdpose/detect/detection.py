@@ -13,9 +13,9 @@ import numpy as np
 
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.errors import InputError
-from spdpose.json_input import read_json
-from spdpose.nocs_files import instance_ids, read_instance_mask, read_meta
-from spdpose.preprocess import mask_bbox
+from spdpose.io.json_input import read_json
+from spdpose.io.nocs_files import instance_ids, read_instance_mask, read_meta
+from spdpose.pipeline.preprocess import mask_bbox
 
 
 @dataclass
@@ -155,3 +155,22 @@ def detections_from_files(
         assert bbox is not None  # the id was found in the mask
         detections.append(Detection(inst, label[0], label[1], mask, bbox))
     return detections
+
+
+def keep_best(dets: list[Detection], score_threshold: float, max_objects: int | None) -> list[Detection]:
+    """Keep confident, non-empty detections, best first (stable for equal scores), at most
+    ``max_objects``.
+    """
+    kept = [d for d in dets if d.score >= score_threshold and d.mask.any()]
+    kept.sort(key=lambda d: -d.score)
+    if max_objects is not None:
+        kept = kept[:max_objects]
+    return kept
+
+
+def box_from_xyxy(box, height: int, width: int) -> tuple[int, int, int, int]:
+    """(y1, x1, y2, x2) integer box inside the image from float (x1, y1, x2, y2)."""
+    x1, y1, x2, y2 = (float(v) for v in box)
+    y1i, x1i = max(0, int(math.floor(y1))), max(0, int(math.floor(x1)))
+    y2i, x2i = min(height, int(math.ceil(y2))), min(width, int(math.ceil(x2)))
+    return y1i, x1i, max(y2i, y1i + 1), max(x2i, x1i + 1)

@@ -38,11 +38,11 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from spdpose.align import Similarity, umeyama_batch
-from spdpose.camera import Intrinsics, backproject, project
-from spdpose.preprocess import Window
-from spdpose.refine_options import REFINE_ICP_SCALE, RefineSettings
-from spdpose.rotations import rotation_angle_deg
+from spdpose.geometry.align import Similarity, umeyama_batch
+from spdpose.geometry.camera import Intrinsics, backproject, project
+from spdpose.geometry.rotations import rotation_angle_deg
+from spdpose.pipeline.preprocess import Window
+from spdpose.pipeline.refine_options import REFINE_ICP_SCALE, RefineSettings
 
 #: Fewer refinement points than this and the RANSAC pose is kept untouched.
 MIN_REFINE_POINTS = 32

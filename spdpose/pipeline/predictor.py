@@ -1,6 +1,6 @@
 """One RGB-D frame to poses, sizes and shapes: the Python API that the CLI wraps.
 
->>> from spdpose.pipeline import Predictor, load_frame
+>>> from spdpose.pipeline.predictor import Predictor, load_frame
 >>> frame = load_frame("0000_color.png", "0000_depth.png", intrinsics=preset("real275"))
 >>> result = Predictor("deformnet.onnx").predict(frame, detections, seed=0)
 """
@@ -14,25 +14,19 @@ from pathlib import Path
 import numpy as np
 
 from spdpose import __version__
-from spdpose.align import ransac_umeyama_many
-from spdpose.blas_threads import SerialBlas
-from spdpose.camera import Intrinsics, backproject
 from spdpose.categories import class_id, implausible_size
-from spdpose.deformnet import DeformNetSession
-from spdpose.detections import Detection
+from spdpose.detect.detection import Detection
 from spdpose.errors import InputError
-from spdpose.images import DepthImage, read_depth, read_rgb
-from spdpose.outputs import frame_stem
-from spdpose.preprocess import MIN_POINTS, first_occurrences, prepare_instance
-from spdpose.refine import instance_points, refine_pose
-from spdpose.refine_options import REFINE_NONE, RefineSettings, refine_settings
-from spdpose.results import (
-    STATUS_FIT_FAILED,
-    STATUS_OK,
-    STATUS_TOO_FEW_POINTS,
-    FrameResult,
-    ObjectResult,
-)
+from spdpose.geometry.align import ransac_umeyama_many
+from spdpose.geometry.camera import Intrinsics, backproject
+from spdpose.io.images import DepthImage, read_depth, read_rgb
+from spdpose.io.outputs import frame_stem
+from spdpose.io.results import STATUS_FIT_FAILED, STATUS_OK, STATUS_TOO_FEW_POINTS, FrameResult, ObjectResult
+from spdpose.pipeline.deformnet import DeformNetSession
+from spdpose.pipeline.preprocess import MIN_POINTS, first_occurrences, prepare_instance
+from spdpose.pipeline.refine import instance_points, refine_pose
+from spdpose.pipeline.refine_options import REFINE_NONE, RefineSettings, refine_settings
+from spdpose.runtime.blas_threads import SerialBlas
 
 
 @dataclass
@@ -101,9 +95,9 @@ class Predictor:
         threads: onnxruntime intra-op threads (0: all cores).
         max_window: cap of the square crop window, px (reference: 440).
         device: where the network runs: ``cpu`` or ``cuda`` (the onnxruntime-gpu package).
-        refine: the pose refinement after RANSAC-Umeyama (:mod:`spdpose.refine`): a method name
+        refine: the pose refinement after RANSAC-Umeyama (:mod:`spdpose.pipeline.refine`): a method name
             (``none``: the paper's pipeline; ``icp``; ``icp-scale``) or its settings; None:
-            :data:`spdpose.refine_options.DEFAULT_REFINE`.
+            :data:`spdpose.pipeline.refine_options.DEFAULT_REFINE`.
     """
 
     def __init__(self, model: str | Path | DeformNetSession | None = None, *, threads: int = 0,
@@ -117,7 +111,7 @@ class Predictor:
         self.refine = refine_settings(refine)
         self._software = _software()
         #: ``with predictor.serial_blas():`` keeps numpy's BLAS on one thread (see
-        #: spdpose.blas_threads); predict() and spdpose.jobs.predict_files() use it.
+        #: spdpose.runtime.blas_threads); predict() and spdpose.pipeline.jobs.predict_files() use it.
         self.serial_blas = SerialBlas()
 
     def _document(self, frame: Frame, seed: int, model: dict, inputs: dict) -> FrameResult:

@@ -36,7 +36,7 @@ class ObjectResult:
         inlier_ratio: RANSAC inlier fraction, None when no fit ran.
         shape: (nv, 3) float32 reconstruction in NOCS units, None when there is none.
         reconstruction: path of the written PLY, None when none was written.
-        refinement: what the pose refinement did (:meth:`spdpose.refine.Refinement.to_dict`);
+        refinement: what the pose refinement did (:meth:`spdpose.pipeline.refine.Refinement.to_dict`);
             None when it did not run (``--refine none``, no reconstruction, or no fit).
     """
 
@@ -71,7 +71,7 @@ class ObjectResult:
 
     def to_dict(self) -> dict:
         """The object's JSON form."""
-        from spdpose.rotations import matrix_to_quaternion
+        from spdpose.geometry.rotations import matrix_to_quaternion
 
         return {
             "instance_id": int(self.instance_id),

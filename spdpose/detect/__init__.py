@@ -1,0 +1,1 @@
+"""Detectors: where a frame's instances come from (masks, files, segmenters)."""

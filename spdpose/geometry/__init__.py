@@ -1,0 +1,1 @@
+"""Pure geometry: camera model, rotations, similarity alignment."""
