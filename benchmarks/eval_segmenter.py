@@ -40,6 +40,7 @@ from spdpose.detect.onnx_segmenter import SCORE_THRESHOLD_KEY
 from spdpose.detect.registry import open_segmenter
 from spdpose.detect.rgbd import RgbdSegmenter, foreground_cores, instances_from_logits
 from spdpose.errors import InputError
+from spdpose.evaluation.outcomes import OUTCOMES, instance_outcome
 from spdpose.io.images import read_depth, read_rgb
 from spdpose.io.intrinsics import resolve_intrinsics
 from spdpose.io.nocs_files import read_instance_mask, read_meta
@@ -86,43 +87,6 @@ def match_counts(folder: Path, model: Path, thresholds: tuple[float, ...], frame
     return tp, n_pred, n_gt
 
 
-OUTCOMES = ("found", "low score", "wrong category", "merged", "split", "no core", "background")
-
-
-def instance_outcome(truth: np.ndarray, category: str, foreground: np.ndarray,
-                     cores: np.ndarray, found: list[tuple[str, float, np.ndarray]],
-                     threshold: float) -> tuple[str, str | None]:
-    """What became of one ground-truth instance (the rules of the module docstring).
-
-    Args:
-        truth: (h, w) bool, the instance at the network's resolution.
-        category: its category.
-        foreground, cores: (h, w) bool maps of the segmenter.
-        found: (category, score, (h, w) bool mask) of every instance the segmenter formed.
-        threshold: the score threshold of a detection.
-
-    Returns:
-        The outcome and, for ``wrong category``, the category given.
-    """
-    area = np.count_nonzero(truth)
-    if np.count_nonzero(foreground & truth) < 0.5 * area:
-        return "background", None
-    if np.count_nonzero(cores & truth) < 0.2 * area:
-        return "no core", None
-    best_iou, best = 0.0, None
-    for item in found:
-        inter = np.count_nonzero(truth & item[2])
-        iou = inter / max(np.count_nonzero(truth | item[2]), 1)
-        if iou > best_iou:
-            best_iou, best = iou, (item, inter)
-    if best is not None and best_iou >= 0.5:
-        (cat, score, _), _ = best
-        if cat != category:
-            return "wrong category", cat
-        return ("found" if score >= threshold else "low score"), None
-    if best is not None and best[1] >= 0.5 * area:
-        return "merged", None
-    return "split", None
 
 
 def outcome_counts(folder: Path, model: Path, threshold: float | None, frames: int

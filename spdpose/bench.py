@@ -25,6 +25,7 @@ import os
 import platform
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -33,9 +34,22 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import onnxruntime
 
+from spdpose import models
 from spdpose.categories import SYMMETRIC
+from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
+from spdpose.geometry.camera import preset
+from spdpose.geometry.rotations import axis_angle_deg, rotation_angle_deg
+from spdpose.io.intrinsics import load_intrinsics
+from spdpose.io.outputs import OutputOptions, write_files_atomically
+from spdpose.models.info import inspect_model
+from spdpose.pipeline.jobs import FrameFiles, predict_files
+from spdpose.pipeline.predictor import Predictor
+from spdpose.runtime.onnx_session import providers_for
+from spdpose.synth.generate import GeneratorConfig, generate_scenes
+from spdpose.synth.scene import SceneConfig
 
 BENCH_SCHEMA = "spdpose.bench/1"
 STAGES = ("decode", "detect", "preprocess", "network", "fit", "refine", "write", "frame")
@@ -91,8 +105,6 @@ class _ModelRun:
 
 def default_model_paths() -> tuple[Path | None, Path | None]:
     """The bundled default DeformNet and segmenter files, each None when not installed."""
-    from spdpose import models
-
     deformnet = None
     if hasattr(models, "default_deformnet"):
         deformnet = models.default_deformnet()
@@ -118,7 +130,6 @@ def matmul_gflops(n: int = 2048, repeats: int = 5, threads: int = 0) -> float:
             count of a BLAS cannot be changed once loaded); 0 runs it here.
     """
     if threads and threads != (os.cpu_count() or 1):
-        import subprocess
 
         env = dict(os.environ)
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -196,10 +207,6 @@ def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = Non
     """Write ``frames`` synthetic NOCS-layout frames (camera25 intrinsics, 640x480, sensor
     noise) into ``folder``, with ``objects`` labelled objects each (None: 1 to 6 at random).
     """
-    from spdpose.geometry.camera import preset
-    from spdpose.synth.generate import GeneratorConfig, generate_scenes
-    from spdpose.synth.scene import SceneConfig
-
     scene = SceneConfig() if objects is None else SceneConfig(min_objects=int(objects),
                                                              max_objects=int(objects))
     generate_scenes(folder, GeneratorConfig(intrinsics=preset("camera25"), seed=seed,
@@ -208,8 +215,6 @@ def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = Non
 
 def frame_files(folder: Path) -> list:
     """The NOCS-style frames of a folder (colour, depth, mask and meta files), sorted."""
-    from spdpose.pipeline.jobs import FrameFiles
-
     out = []
     for rgb in sorted(Path(folder).glob("*_color.png")):
         stem = rgb.name[: -len("_color.png")]
@@ -224,16 +229,12 @@ def frame_files(folder: Path) -> list:
 
 
 def _open_segmenter(path: Path, threads: int):
-    from spdpose.detect.registry import open_segmenter
 
     return open_segmenter(path, threads=threads)
 
 
 def _run_model(model: Path, files: list, intrinsics, options: BenchOptions, scratch: Path
                ) -> _ModelRun:
-    from spdpose.io.outputs import OutputOptions, write_files_atomically
-    from spdpose.pipeline.jobs import predict_files
-    from spdpose.pipeline.predictor import Predictor
 
     run = _ModelRun(Path(model))
     out_options = OutputOptions(ply=True, overlay=False)
@@ -277,7 +278,6 @@ def _run_model(model: Path, files: list, intrinsics, options: BenchOptions, scra
 
 
 def _angle(obj_a, obj_b) -> float:
-    from spdpose.geometry.rotations import axis_angle_deg, rotation_angle_deg
 
     if obj_a.category in SYMMETRIC:
         return axis_angle_deg(obj_a.rotation, obj_b.rotation)
@@ -350,8 +350,6 @@ def _model_summary(run: _ModelRun, gflop: float | None, rate: float, n_frames: i
 
 def machine() -> dict:
     """The machine and software, for the record."""
-    import onnxruntime
-
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as fh:
@@ -380,9 +378,6 @@ def run_bench(models: list[Path], options: BenchOptions,
         options: frames, threads, segmenter, ...
         progress: called with a line of text at each step.
     """
-    from spdpose.io.intrinsics import load_intrinsics
-    from spdpose.models.info import inspect_model
-
     if not models:
         raise InputError(None, "no DeformNet model: pass --model FILE.onnx (this installation "
                          "has no bundled default model)")
@@ -393,7 +388,6 @@ def run_bench(models: list[Path], options: BenchOptions,
         raise InputError("--frames", f"must be at least 1, got {options.frames}")
     if options.objects is not None and not 1 <= options.objects <= 6:
         raise InputError("--objects", f"must be 1 to 6, got {options.objects}")
-    from spdpose.runtime.onnx_session import providers_for
 
     providers_for(options.device)  # a device this onnxruntime cannot use: say so before any work
     load_before = _load()

@@ -11,6 +11,7 @@ import sys
 import typer
 
 from spdpose import __version__
+from spdpose.commands import batch, bench, evaluate, export, models, predict, synth, train
 
 
 def _version(value: bool) -> None:
@@ -21,8 +22,6 @@ def _version(value: bool) -> None:
 
 def build_app() -> typer.Typer:
     """Assemble the Typer application from the command modules."""
-    from spdpose.commands import batch, bench, evaluate, export, models, predict, synth, train
-
     app = typer.Typer(
         name="spdpose",
         help="Category-level 6D pose, size and shape from RGB-D (Shape Prior Deformation).",

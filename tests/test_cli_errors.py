@@ -104,7 +104,7 @@ def test_no_intrinsics_message_lists_the_ways(frame):
 
 def test_no_model_and_no_nocs_map(frame, monkeypatch):
     # an installation without the bundled model files (e.g. a source tree without them)
-    monkeypatch.setattr("spdpose.models.default_deformnet", lambda: None)
+    monkeypatch.setattr("spdpose.commands.common.default_deformnet", lambda: None)
     res = run_cli("predict", frame["rgb"], frame["depth"])
     assert res.exit_code == 2 and "--model" in res.stderr and "--nocs-map" in res.stderr
 

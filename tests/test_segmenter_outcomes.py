@@ -1,15 +1,9 @@
-"""The outcome rules of benchmarks/eval_segmenter.py --outcomes, on hand-made masks."""
-
-import importlib.util
-from pathlib import Path
+"""The outcome rules of spdpose.evaluation.outcomes (eval_segmenter.py --outcomes), by hand."""
 
 import numpy as np
 import pytest
 
-_SPEC = importlib.util.spec_from_file_location(
-    "eval_segmenter", Path(__file__).parents[1] / "benchmarks" / "eval_segmenter.py")
-eval_segmenter = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(eval_segmenter)
+from spdpose.evaluation import outcomes as eval_segmenter
 
 
 def _box(r0, r1, c0, c1, shape=(20, 20)):

@@ -1,15 +1,13 @@
-"""benchmarks/summarize_eval.py: the mean of the six mAP columns and its change, by hand."""
+"""spdpose.evaluation.summary: the mean of the six mAP columns and its change, by hand."""
 
-import importlib.util
 import json
 from pathlib import Path
 
-from spdpose.evaluation.report import COLUMNS
+import pytest
 
-_SPEC = importlib.util.spec_from_file_location(
-    "summarize_eval", Path(__file__).parents[1] / "benchmarks" / "summarize_eval.py")
-summarize_eval = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(summarize_eval)
+from spdpose.errors import InputError
+from spdpose.evaluation import summary as summarize_eval
+from spdpose.evaluation.report import COLUMNS
 
 
 def _folder(path: Path, fixed: list[float | None], legacy: list[float]) -> Path:
@@ -28,8 +26,8 @@ def test_means_and_their_change_from_the_first_folder(tmp_path, capsys):
     a = _folder(tmp_path / "a", [60, 30, 20, 20, 40, 50], [70, 40, 20, 20, 40, 50])
     b = _folder(tmp_path / "b", [66, 30, 23, 20, 40, 50], [70, 40, 20, 20, 40, 44])
     c = _folder(tmp_path / "c", [66, None, 23, 20, 40, 50], [70, 40, 20, 20, 40, 44])
-    assert summarize_eval.main([str(a), str(b), str(c), "--no-errors"]) == 0
-    rows = [line.split(" | ") for line in capsys.readouterr().out.splitlines()[2:]]
+    text = summarize_eval.summary_tables([a, b, c], errors=False)
+    rows = [line.split(" | ") for line in text.splitlines()[2:]]
     # (60+30+20+20+40+50)/6 = 36.7; b: +9 points over six columns = +1.5; 3D25 is left out.
     assert [r[:3] + r[-2:] for r in rows] == [
         ["| a", "gt_masks", "fixed", "36.7", " |"], ["| b", "gt_masks", "fixed", "38.2", "+1.5 |"],
@@ -38,6 +36,7 @@ def test_means_and_their_change_from_the_first_folder(tmp_path, capsys):
         ["| c", "gt_masks", "legacy", "39.0", "-1.0 |"]]
 
 
-def test_a_folder_without_results_is_refused(tmp_path, capsys):
-    assert summarize_eval.main([str(tmp_path)]) == 2
-    assert str(tmp_path) in capsys.readouterr().err
+def test_a_folder_without_results_is_refused(tmp_path):
+    with pytest.raises(InputError, match="no <run>_fixed.json") as err:
+        summarize_eval.summary_tables([tmp_path])
+    assert str(tmp_path) in str(err.value)

@@ -30,6 +30,11 @@ ERRORS = "errors.jsonl"
 FSYNC_LINES = 8
 FSYNC_SECONDS = 1.0
 
+def document_line(document: dict) -> str:
+    """A frame document as one compact JSON line (no newline), as in ``results.jsonl``."""
+    return json.dumps(document, separators=(",", ":"), allow_nan=False)
+
+
 
 def repair_jsonl(path: Path) -> int:
     """Drop a torn tail (and any line that is not a JSON object) from a JSON Lines file.
@@ -212,7 +217,6 @@ class Journal:
         rgb = document.get("inputs", {}).get("rgb")
         if rgb in self._journalled:
             return
-        from spdpose.batch.work import document_line
 
         self._results.append(document_line(document))
         self._journalled.add(rgb)

@@ -20,6 +20,21 @@ MSG_FATAL = "fatal"
 MSG_DONE = "done"
 
 
+def available_cores() -> int:
+    """CPU cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def threads_per_worker(workers: int, threads: int = 0) -> int:
+    """The onnxruntime intra-op threads of each worker: ``threads`` when given, else the cores
+    shared out (at least one each).
+    """
+    return threads if threads > 0 else max(1, available_cores() // max(1, workers))
+
+
 def limit_threads(threads: int) -> None:
     """Cap the math libraries of this process to ``threads`` (call before importing them)."""
     if threads > 0:

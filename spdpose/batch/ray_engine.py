@@ -17,7 +17,9 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from spdpose.batch.procpool import available_cores, limit_threads
 from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig
+from spdpose.batch.work import FrameWorker
 from spdpose.errors import InputError
 
 RAY_HINT = ("the Ray engine needs Ray: pip install 'spdpose[ray]' (that is, 'ray[data]>=2.9'), "
@@ -47,8 +49,6 @@ class RayFrameWorker:
     """
 
     def __init__(self, config: WorkConfig, threads: int, cwd: str):
-        from spdpose.batch.procpool import limit_threads
-        from spdpose.batch.work import FrameWorker
 
         limit_threads(threads)
         if os.path.isdir(cwd):
@@ -105,8 +105,6 @@ def run_ray(tasks: Iterable[FrameTask], config: WorkConfig, workers: int, run: A
         address: Ray address (``auto``, ``ray://host:10001``); None: ``RAY_ADDRESS`` or a local
             instance with this machine's cores.
     """
-    from spdpose.batch.runner import available_cores
-
     ray = import_ray()
     todo = [t for t in tasks if run.admit(t)]
     if not todo:

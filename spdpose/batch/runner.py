@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import multiprocessing.connection
-import os
 import queue
 import signal
 import threading
@@ -37,8 +36,11 @@ from rich.text import Text
 
 from spdpose.batch import procpool
 from spdpose.batch.journal import Journal
+from spdpose.batch.procpool import threads_per_worker
+from spdpose.batch.ray_engine import run_ray
 from spdpose.batch.summary import BatchStats
 from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig
+from spdpose.batch.work import FrameWorker
 from spdpose.errors import InputError
 
 ENGINES = ("local", "ray")
@@ -48,19 +50,6 @@ _POLL_S = 0.2
 _COMPANIONS = ("_mask.png", "_meta.txt", "_coord.png")
 
 
-def available_cores() -> int:
-    """CPU cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def threads_per_worker(workers: int, threads: int = 0) -> int:
-    """The onnxruntime intra-op threads of each worker: ``threads`` when given, else the cores
-    shared out (at least one each).
-    """
-    return threads if threads > 0 else max(1, available_cores() // max(1, workers))
 
 
 class _RateColumn(ProgressColumn):
@@ -224,8 +213,6 @@ class Feeder(threading.Thread):
 
 def run_inline(tasks: Iterable[FrameTask], config: WorkConfig, run: BatchRun) -> None:
     """One worker in this process, with the feeder reading ahead."""
-    from spdpose.batch.work import FrameWorker
-
     worker = FrameWorker(config)
     ahead: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
     feeder = Feeder(tasks, run, ahead.put)
@@ -436,8 +423,6 @@ def run_batch(tasks: Iterable[FrameTask], config: WorkConfig, options: RunOption
     try:
         with run.reporting():
             if engine == "ray":
-                from spdpose.batch.ray_engine import run_ray
-
                 run_ray(tasks, config, workers, run, address=ray_address)
             elif workers == 1:
                 run_inline(tasks, config, run)

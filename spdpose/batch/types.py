@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
-from pathlib import PurePosixPath
+from pathlib import Path, PurePosixPath
+
+from spdpose.geometry.camera import Intrinsics
+from spdpose.io.intrinsics import resolve_intrinsics
 
 
 @dataclass(frozen=True)
@@ -158,3 +161,16 @@ class FrameOutcome:
     def failure(cls, task: FrameTask, message: str, kind: str = "input") -> FrameOutcome:
         """A failed frame."""
         return cls(task.index, task.rgb, task.depth, task.output, error=message, error_kind=kind)
+
+
+
+def fixed_intrinsics(spec: IntrinsicsSpec) -> tuple[Intrinsics, str] | None:
+    """The intrinsics every frame shares when an option gives them, else None (per folder).
+
+    Raises:
+        InputError: the options are contradictory or the file is unreadable.
+    """
+    if not spec.given:
+        return None
+    return resolve_intrinsics(Path("."), Path(spec.file) if spec.file else None, spec.camera,
+                              spec.fx, spec.fy, spec.cx, spec.cy)

@@ -9,11 +9,11 @@ the same options, paths and seed), so its JSON is byte-identical to ``predict``'
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
-from spdpose.batch.types import FrameOutcome, FrameTask, IntrinsicsSpec, WorkConfig
+from spdpose.batch.journal import document_line
+from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig, fixed_intrinsics
 from spdpose.detect.onnx_segmenter import Segmenter
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
@@ -21,6 +21,7 @@ from spdpose.geometry.camera import Intrinsics
 from spdpose.io.intrinsics import resolve_intrinsics
 from spdpose.io.nocs_files import companion_file
 from spdpose.io.outputs import OutputOptions, write_files_atomically
+from spdpose.models import default_segmenter
 from spdpose.pipeline.jobs import FrameFiles, predict_files
 from spdpose.pipeline.predictor import Predictor
 
@@ -29,21 +30,6 @@ _NO_DETECTIONS = ("no detections: without --segmenter, batch reads NNNN_mask.png
 _NO_NOCS_MAP = "no NOCS map: --nocs-maps needs NNNN_coord.png beside NNNN_color.png"
 
 
-def fixed_intrinsics(spec: IntrinsicsSpec) -> tuple[Intrinsics, str] | None:
-    """The intrinsics every frame shares when an option gives them, else None (per folder).
-
-    Raises:
-        InputError: the options are contradictory or the file is unreadable.
-    """
-    if not spec.given:
-        return None
-    return resolve_intrinsics(Path("."), Path(spec.file) if spec.file else None, spec.camera,
-                              spec.fx, spec.fy, spec.cx, spec.cy)
-
-
-def document_line(document: dict) -> str:
-    """A frame document as one compact JSON line (no newline), as in ``results.jsonl``."""
-    return json.dumps(document, separators=(",", ":"), allow_nan=False)
 
 
 class FrameWorker:
@@ -98,7 +84,6 @@ class FrameWorker:
             return files, None
         # No masks: the bundled segmenter, loaded on first need.
         if self._default_segmenter is None:
-            from spdpose.models import default_segmenter
 
             path = default_segmenter()
             if path is None:

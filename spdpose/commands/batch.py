@@ -10,6 +10,9 @@ from pathlib import Path
 
 import typer
 
+from spdpose.batch.discovery import discover_folder, discover_pattern, tasks_from_lines
+from spdpose.batch.journal import Journal
+from spdpose.batch.types import IntrinsicsSpec, WorkConfig, fixed_intrinsics
 from spdpose.commands import common
 from spdpose.commands.common import (
     check_output_and_detection_options,
@@ -18,14 +21,14 @@ from spdpose.commands.common import (
     stderr_console,
     user_errors,
 )
+from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
+from spdpose.pipeline.deformnet import DeformNetSession
 from spdpose.pipeline.refine_options import refine_settings
 
 
 def _tasks(source: str, pattern: str | None, out_dir: Path | None, console):
     """The task source and its size (None for a stream) after printing what was found."""
-    from spdpose.batch.discovery import discover_folder, discover_pattern, tasks_from_lines
-
     if source == "-":
         if pattern is not None:
             raise InputError("--pattern", "applies to a folder INPUT, not to stdin")
@@ -114,10 +117,7 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs or progress on stderr."),
     ) -> None:
         """Run predict over many frames: a folder, a list file, or stdin; resumable."""
-        from spdpose.batch.journal import Journal
         from spdpose.batch.runner import RunOptions, run_batch
-        from spdpose.batch.types import IntrinsicsSpec, WorkConfig
-        from spdpose.batch.work import fixed_intrinsics
 
         console = stderr_console(quiet)
         with user_errors(console):
@@ -143,11 +143,9 @@ def register(app: typer.Typer) -> None:
                                   fx, fy, cx, cy)
             fixed_intrinsics(spec)  # bad options are a usage error before anything runs
             if model is not None:
-                from spdpose.pipeline.deformnet import DeformNetSession
 
                 DeformNetSession(model, threads=1, device=device)  # bad model: usage error
             if segmenter is not None:
-                from spdpose.detect.registry import open_segmenter
 
                 open_segmenter(segmenter, threads=1)
             config = WorkConfig(

@@ -9,6 +9,7 @@ from rich.table import Table
 
 from spdpose.commands import common
 from spdpose.commands.common import stderr_console, user_errors
+from spdpose.errors import InputError
 
 
 def _print(console, doc: dict) -> None:
@@ -87,7 +88,6 @@ def register(app: typer.Typer) -> None:
 
         console = stderr_console(quiet)
         with user_errors(console):
-            from spdpose.errors import InputError
 
             if device not in ("cpu", "cuda"):
                 raise InputError("--device", f"must be 'cpu' or 'cuda', got {device!r}")

@@ -13,7 +13,8 @@ import typer
 from rich.console import Console
 from rich.text import Text
 
-from spdpose.errors import SpdposeError
+from spdpose.errors import InputError, SpdposeError
+from spdpose.models import default_deformnet
 
 
 class _LogConsole(Console):
@@ -62,14 +63,11 @@ def deformnet_or_default(model: Path | None, nocs: bool, nocs_usage: str) -> Pat
     Raises:
         InputError: both were given, or neither and no default model is installed.
     """
-    from spdpose.errors import InputError
-
     if model is not None and nocs:
         raise InputError(None, f"give either --model or {nocs_usage.split()[0]}, not both")
     if nocs:
         return None
     if model is None:
-        from spdpose.models import default_deformnet
 
         model = default_deformnet()
         if model is None:
@@ -82,8 +80,6 @@ def deformnet_or_default(model: Path | None, nocs: bool, nocs_usage: str) -> Pat
 def check_output_and_detection_options(ply_frame: str, score_threshold: float | None,
                                        max_objects: int | None) -> None:
     """Refuse bad ``--ply-frame``, ``--score-threshold`` and ``--max-objects`` values."""
-    from spdpose.errors import InputError
-
     if ply_frame not in ("nocs", "camera"):
         raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {ply_frame!r}")
     if max_objects is not None and max_objects < 1:
@@ -99,8 +95,6 @@ MIN_WINDOW = 6
 
 def check_sampling_options(seed: int, max_window: int) -> None:
     """Refuse bad ``--seed`` and ``--max-window`` values before any frame is read."""
-    from spdpose.errors import InputError
-
     if seed < 0:  # numpy's generators refuse negative seeds with a ValueError
         raise InputError("--seed", f"must be a non-negative integer, got {seed}")
     if max_window < MIN_WINDOW:  # a smaller window cannot hold MIN_POINTS pixels

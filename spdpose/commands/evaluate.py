@@ -11,6 +11,11 @@ import typer
 
 from spdpose.commands.common import stderr_console, user_errors
 from spdpose.errors import InputError
+from spdpose.evaluation import IOU_MODES, evaluate_with_errors
+from spdpose.evaluation import evaluate as run_evaluation
+from spdpose.evaluation.errors import summarize
+from spdpose.evaluation.readers import load_inputs
+from spdpose.evaluation.report import print_errors, print_table, result_document, write_plot
 
 
 def _show_missing(console, kind: str, names: list[str]) -> None:
@@ -47,17 +52,6 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No table or logs on stderr."),
     ) -> None:
         """Score predictions with the NOCS metrics: 3D IoU and pose AP per category and mAP."""
-        from spdpose.evaluation import IOU_MODES, evaluate_with_errors
-        from spdpose.evaluation import evaluate as run_evaluation
-        from spdpose.evaluation.errors import summarize
-        from spdpose.evaluation.readers import load_inputs
-        from spdpose.evaluation.report import (
-            print_errors,
-            print_table,
-            result_document,
-            write_plot,
-        )
-
         console = stderr_console(quiet)
         with user_errors(console):
             t0 = time.perf_counter()

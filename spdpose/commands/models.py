@@ -11,6 +11,8 @@ from rich.console import Console
 from rich.table import Table
 
 from spdpose.commands.common import stderr_console, user_errors
+from spdpose.models import bundled_models
+from spdpose.models.info import inspect_model
 
 
 def _list_table(infos: list) -> Table:
@@ -52,9 +54,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
     ) -> None:
         """List the bundled models, or describe one model file (kind, categories, sizes, GFLOP)."""
-        from spdpose.models import bundled_models
-        from spdpose.models.info import inspect_model
-
         console = stderr_console()
         with user_errors(console):
             paths = [model] if model is not None else bundled_models()

@@ -17,8 +17,11 @@ from spdpose.commands.common import (
     stderr_console,
     user_errors,
 )
+from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
 from spdpose.io.intrinsics import resolve_intrinsics
+from spdpose.io.outputs import OutputOptions, write_files_atomically
+from spdpose.models import default_segmenter
 from spdpose.pipeline.refine_options import refine_settings
 
 
@@ -93,8 +96,6 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
     ) -> None:
         """Estimate pose, metric size and shape of every detected object in one RGB-D frame."""
-        from spdpose.detect.registry import open_segmenter
-        from spdpose.io.outputs import OutputOptions, write_files_atomically
         from spdpose.pipeline.jobs import FrameFiles, predict_files
         from spdpose.pipeline.predictor import Predictor
 
@@ -109,7 +110,6 @@ def register(app: typer.Typer) -> None:
                 raise InputError(output, "output path exists and is not a folder")
             files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map, detections)
             if segmenter is None and not files.has_own_detections():
-                from spdpose.models import default_segmenter
 
                 segmenter = default_segmenter()
                 if segmenter is not None:

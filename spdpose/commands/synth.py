@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -172,8 +173,6 @@ def check(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing on success."),
 ) -> None:
     """Check that NOCS maps, depth and labels agree (pose recovered from the files)."""
-    import numpy as np
-
     from spdpose.synth.verify import check_frame
 
     console = stderr_console(quiet)

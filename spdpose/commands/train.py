@@ -12,7 +12,11 @@ from pathlib import Path
 
 import typer
 
+from spdpose.categories import CATEGORIES
 from spdpose.commands.common import stderr_console, user_errors
+from spdpose.detect.classifier import ClassifierSpec
+from spdpose.detect.rgbd import RgbdInputSpec, attach_classifier, check_attachable
+from spdpose.errors import InputError
 
 
 @contextlib.contextmanager
@@ -51,8 +55,6 @@ def _about(path: Path) -> Iterator[None]:
     """A ``ValueError("<path>: problem")`` from the training library, as the one-line error
     about ``path``.
     """
-    from spdpose.errors import InputError
-
     try:
         yield
     except ValueError as err:
@@ -73,7 +75,6 @@ def _check_precision_and_threads(precision: str, threads: int) -> str:
     """Refuse a bad ``--precision`` or ``--threads``; returns the precision for the log line
     (with a warning where bfloat16 is emulated).
     """
-    from spdpose.errors import InputError
     from spdpose.train.precision import precision_label, precision_problem
 
     problem = precision_problem(precision)
@@ -100,8 +101,6 @@ def _stamped_log(console, log: Path | None):
 
 def _check_scene_folders(folders: list[Path]) -> None:
     """Refuse any path that is not a folder, before a long cut or training starts."""
-    from spdpose.errors import InputError
-
     for folder in folders:
         if not folder.is_dir():
             raise InputError(folder, "not a folder of synthetic scenes")
@@ -134,7 +133,6 @@ def register(app: typer.Typer) -> None:
         """
         console = stderr_console()
         with user_errors(console):
-            from spdpose.errors import InputError
             from spdpose.train import require_torch
 
             require_torch()
@@ -188,11 +186,9 @@ def register(app: typer.Typer) -> None:
         """
         console = stderr_console()
         with user_errors(console):
-            from spdpose.errors import InputError
             from spdpose.train import require_torch
 
             require_torch()
-            from spdpose.categories import CATEGORIES
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.deformnet_data import build_instances
             from spdpose.train.deformnet_train import (
@@ -274,7 +270,6 @@ def register(app: typer.Typer) -> None:
         """
         console = stderr_console()
         with user_errors(console):
-            from spdpose.errors import InputError
             from spdpose.train import require_torch
 
             require_torch()
@@ -358,11 +353,9 @@ def register(app: typer.Typer) -> None:
         """
         console = stderr_console()
         with user_errors(console):
-            from spdpose.errors import InputError
             from spdpose.train import require_torch
 
             require_torch()
-            from spdpose.detect.rgbd import RgbdInputSpec
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.segmenter import (
                 SegSettings,
@@ -439,12 +432,9 @@ def register(app: typer.Typer) -> None:
         """
         console = stderr_console()
         with user_errors(console):
-            from spdpose.errors import InputError
             from spdpose.train import require_torch
 
             require_torch()
-            from spdpose.categories import CATEGORIES
-            from spdpose.detect.classifier import ClassifierSpec
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.classifier import (
                 ClassifierSettings,
@@ -459,7 +449,6 @@ def register(app: typer.Typer) -> None:
             label = _check_precision_and_threads(precision, threads)
             _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
-                from spdpose.detect.rgbd import check_attachable
 
                 check_attachable(attach_to, output)  # refused before training
             ckpt = checkpoint or output.with_suffix(".pt")
@@ -491,7 +480,6 @@ def register(app: typer.Typer) -> None:
             diff = export_classifier(net, output, spec, name=output.stem, training=training)
             say(f"wrote {output} (verified against PyTorch: {diff:.2g})")
             if attach_to is not None:
-                from spdpose.detect.rgbd import attach_classifier
 
                 attach_classifier(attach_to, output)
                 say(f"{attach_to} now classifies its instances with {output.name}")

@@ -35,7 +35,7 @@ from spdpose.detect.detection import Detection
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
 from spdpose.pipeline.preprocess import prepare_instance
-from spdpose.runtime.onnx_session import OpenedModel
+from spdpose.runtime.onnx_session import OpenedModel, open_model
 
 KIND = "instance-classifier"
 CONTRACT_VERSION = 1
@@ -194,6 +194,4 @@ class InstanceClassifier:
 
 def load_classifier(path: str | Path, threads: int = 0) -> InstanceClassifier:
     """Open an instance classifier file."""
-    from spdpose.runtime.onnx_session import open_model
-
     return InstanceClassifier(open_model(path, KIND, "an instance classifier", threads=threads))

@@ -11,7 +11,9 @@ import numpy as np
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.detect.detection import Detection, box_from_xyxy, integer_id, keep_best, unit_score
 from spdpose.errors import InputError
+from spdpose.io.images import imread
 from spdpose.io.json_input import read_json
+from spdpose.io.safe_pickle import load_pickle
 from spdpose.pipeline.preprocess import mask_bbox
 
 
@@ -50,8 +52,6 @@ def detections_from_pickle(path: str | Path, image_size: tuple[int, int]) -> lis
     """Detections from a NOCS/SPD Mask R-CNN result pickle (restricted unpickler): ``rois``
     (N, 4) y1 x1 y2 x2, ``class_ids`` 1..6, ``scores``, ``masks`` (H, W, N).
     """
-    from spdpose.io.safe_pickle import load_pickle
-
     path = Path(path)
     doc = load_pickle(path)
     if not isinstance(doc, dict) or not {"rois", "class_ids", "scores", "masks"} <= set(doc):
@@ -95,8 +95,6 @@ def detections_from_pickle(path: str | Path, image_size: tuple[int, int]) -> lis
 
 def detections_from_json(path: str | Path, image_size: tuple[int, int]) -> list[Detection]:
     """Detections from spdpose's JSON detections file (format in the README)."""
-    from spdpose.io.images import imread
-
     path = Path(path)
     doc = read_json(path)
     items = doc.get("detections") if isinstance(doc, dict) else doc

@@ -32,8 +32,9 @@ from spdpose.detect.detection import Detection
 from spdpose.detect.onnx_segmenter import score_threshold_from_metadata
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
+from spdpose.models.info import set_model_metadata
 from spdpose.pipeline.preprocess import IMAGENET_MEAN, IMAGENET_STD, mask_bbox
-from spdpose.runtime.onnx_session import OpenedModel
+from spdpose.runtime.onnx_session import OpenedModel, open_model
 
 KIND = "segmenter-rgbd"
 CONTRACT_VERSION = 1
@@ -348,8 +349,6 @@ def attach_classifier(segmenter: str | Path, classifier: str | Path) -> None:
     Raises:
         InputError: either file is not of its kind, or they lie in different folders.
     """
-    from spdpose.models.info import set_model_metadata
-
     check_attachable(segmenter, classifier)
     load_classifier(classifier)
     set_model_metadata(segmenter, {CLASSIFIER_KEY: Path(classifier).name})
@@ -359,8 +358,6 @@ def check_attachable(segmenter: str | Path, classifier: str | Path) -> None:
     """``segmenter`` is an RGB-D segmenter file in the folder ``classifier`` is (or will be)
     written to: what :func:`attach_classifier` needs of it, checkable before training.
     """
-    from spdpose.runtime.onnx_session import open_model
-
     segmenter, classifier = Path(segmenter), Path(classifier)
     open_model(segmenter, KIND, "an RGB-D segmenter")
     if segmenter.resolve().parent != classifier.resolve().parent:
@@ -372,7 +369,5 @@ def load_rgbd_segmenter(path: str | Path, threads: int = 0, *, use_classifier: b
     """Open a light RGB-D segmenter file (and the instance classifier its metadata names,
     unless ``use_classifier`` is False).
     """
-    from spdpose.runtime.onnx_session import open_model
-
     return RgbdSegmenter(open_model(path, KIND, "an RGB-D segmenter", threads=threads),
                          threads=threads, use_classifier=use_classifier)

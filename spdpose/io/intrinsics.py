@@ -11,6 +11,7 @@ import numpy as np
 
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics, preset
+from spdpose.io.images import load_npy
 
 
 def _from_matrix(values: object, source: Path, width=None, height=None) -> Intrinsics:
@@ -61,7 +62,6 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
     if not path.is_file():
         raise InputError(path, "intrinsics file not found")
     if path.suffix.lower() == ".npy":
-        from spdpose.io.images import load_npy
 
         arr = load_npy(path)
         if arr.size > 9:  # before anything of it is read

@@ -8,6 +8,8 @@ from importlib import resources
 
 import numpy as np
 
+from spdpose.geometry.rotations import matrix_to_quaternion
+
 SCHEMA_ID = "spdpose.frame/1"
 
 #: ``status`` values of an object.
@@ -71,8 +73,6 @@ class ObjectResult:
 
     def to_dict(self) -> dict:
         """The object's JSON form."""
-        from spdpose.geometry.rotations import matrix_to_quaternion
-
         return {
             "instance_id": int(self.instance_id),
             "category": self.category,

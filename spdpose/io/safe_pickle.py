@@ -10,8 +10,13 @@ what it builds is bounded by the data it holds.
 
 from __future__ import annotations
 
+import builtins
+import codecs
+import collections
+import importlib
 import io
 import pickle
+import pickletools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -37,8 +42,6 @@ _BUILTINS = {"set", "frozenset", "list", "dict", "tuple", "bytes", "bytearray", 
 
 def _numpy_core(name: str) -> object:
     """The installed numpy's ``_reconstruct``, ``scalar`` or ``_frombuffer``."""
-    import importlib
-
     submodule = "numeric" if name == "_frombuffer" else "multiarray"
     for base in ("numpy._core", "numpy.core"):  # numpy.core warns on import in numpy 2
         try:
@@ -99,17 +102,14 @@ class RestrictedUnpickler(pickle.Unpickler):
         elif module == "numpy" and name in _NUMPY_TOP:
             return getattr(np, name)
         elif module in ("builtins", "__builtin__") and name in _BUILTINS:
-            import builtins
 
             found = getattr(builtins, name)
             return _bytes_of_data(self._source, found) if name in ("bytes", "bytearray") else found
         elif module == "_codecs" and name == "encode":
             # Protocol 2 stores bytes as a latin-1 string re-encoded by this function.
-            import codecs
 
             return codecs.encode
         elif module == "collections" and name == "OrderedDict":
-            import collections
 
             return collections.OrderedDict
         raise InputError(
@@ -121,8 +121,6 @@ def _check_memo_indices(data: bytes, source: str) -> None:
     """Refuse memo indices no real pickle has: the C unpickler sizes its memo table by the
     largest index, so ``LONG_BINPUT 2**31`` alone would allocate gigabytes.
     """
-    import pickletools
-
     try:
         for opcode, arg, _ in pickletools.genops(data):
             if opcode.name in ("PUT", "BINPUT", "LONG_BINPUT") and int(arg) > len(data):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from spdpose.errors import InputError
+from spdpose.io.outputs import write_files_atomically
 
 
 @dataclass
@@ -202,7 +203,6 @@ def set_model_metadata(path: str | Path, entries: dict[str, str]) -> None:
     """
     import onnx
 
-    from spdpose.io.outputs import write_files_atomically
 
     path = Path(path)
     model, _ = load_onnx(path)

@@ -19,8 +19,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
+from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+from onnxruntime.quantization.shape_inference import quant_pre_process
 
+from spdpose.bench import frame_files, synth_frames
+from spdpose.detect.detection import detections_from_files
 from spdpose.errors import InputError
+from spdpose.io.intrinsics import load_intrinsics
+from spdpose.io.outputs import umask_mode
+from spdpose.models.info import load_onnx
+from spdpose.pipeline.deformnet import INPUT_NAMES, KIND, OUTPUT_NAMES, DeformNetSession
+from spdpose.pipeline.predictor import load_frame
+from spdpose.pipeline.preprocess import prepare_instance
 
 #: Default calibration: frames and seed of the synthetic scenes.
 CALIBRATION_FRAMES = 16
@@ -73,13 +84,6 @@ def calibration_feeds(model: str | Path, frames: int = CALIBRATION_FRAMES,
         seed: their seed.
         folder: where to write them (default: a temporary folder, removed afterwards).
     """
-    from spdpose.bench import frame_files, synth_frames
-    from spdpose.detect.detection import detections_from_files
-    from spdpose.io.intrinsics import load_intrinsics
-    from spdpose.pipeline.deformnet import DeformNetSession
-    from spdpose.pipeline.predictor import load_frame
-    from spdpose.pipeline.preprocess import prepare_instance
-
     session = DeformNetSession(model, threads=1)
     with tempfile.TemporaryDirectory(prefix="spdpose-calib-") as tmp:
         where = Path(folder) if folder is not None else Path(tmp)
@@ -147,13 +151,7 @@ def quantize_deformnet(model: str | Path, out: str | Path, *, frames: int = CALI
         exclude: further node names to keep in float32.
     """
     import onnx
-    import onnxruntime as ort
-    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
-    from onnxruntime.quantization.shape_inference import quant_pre_process
 
-    from spdpose.io.outputs import umask_mode
-    from spdpose.models.info import load_onnx
-    from spdpose.pipeline.deformnet import INPUT_NAMES, KIND, OUTPUT_NAMES
 
     model, out = Path(model), Path(out)
     if method not in METHODS:

@@ -11,7 +11,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
+import onnxruntime
 
 from spdpose import __version__
 from spdpose.categories import class_id, implausible_size
@@ -80,8 +82,6 @@ def load_frame(rgb_path: str | Path, depth_path: str | Path, intrinsics: Intrins
 
 
 def _software() -> dict:
-    import cv2
-    import onnxruntime
 
     return {"spdpose": __version__, "numpy": np.__version__, "onnxruntime": onnxruntime.__version__,
             "opencv": cv2.__version__}

@@ -10,6 +10,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+import onnxruntime as ort
+
 from spdpose.errors import InputError
 
 
@@ -59,8 +61,6 @@ def providers_for(device: str) -> list[str]:
         InputError: an unknown device, or ``cuda`` without onnxruntime's CUDA provider (the
             ``onnxruntime-gpu`` package).
     """
-    import onnxruntime as ort
-
     if device not in DEVICES:
         raise InputError("--device", f"must be one of {', '.join(DEVICES)}, got {device!r}")
     if device == "cuda" and "CUDAExecutionProvider" not in ort.get_available_providers():
@@ -104,8 +104,6 @@ def open_model(path: str | Path, kind: str | tuple[str, ...], what: str, *, thre
         InputError: the file is missing, not loadable, or of another kind; ``cuda`` without
             the onnxruntime-gpu package.
     """
-    import onnxruntime as ort
-
     providers = providers_for(device)
     path = Path(path)
     if not path.is_file():

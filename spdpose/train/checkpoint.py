@@ -14,6 +14,8 @@ from pathlib import Path
 
 import torch
 
+from spdpose.train.export import load_failure
+
 
 class Checkpoint:
     """Model, optimiser and ``state`` (``step``, ``samples``, ``seconds``, ``precision_steps``)
@@ -116,8 +118,6 @@ def load_checkpoint_file(path: Path) -> dict:
         ValueError: the file cannot be read as one (not a torch file, truncated, or not a
             dict of entries).
     """
-    from spdpose.train.export import load_failure
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # (pickle-protocol warnings; the error says more)

@@ -18,6 +18,8 @@ from spdpose.errors import InputError
 from spdpose.io.images import load_npy
 from spdpose.pipeline.deformnet import INPUT_NAMES, OUTPUT_NAMES, contract_metadata
 from spdpose.train import require_torch
+from spdpose.train.network import DeformNet, DeformNetConfig
+from spdpose.train.onnx_export import export_verified
 
 #: The DeformNet export's absolute term of the verification criterion (with the relative term
 #: ``spdpose.train.onnx_export.VERIFY_RTOL`` times each output's largest magnitude).
@@ -144,7 +146,6 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
     VERIFY_RTOL x the output's largest |value|).
     """
     require_torch()
-    from spdpose.train.onnx_export import export_verified
 
     out = Path(out)
     net = net.eval()
@@ -187,8 +188,6 @@ def export_checkpoint(checkpoint: str | Path, priors_path: str | Path, out: str 
     per-instance bias (another 11 %). The verification compares the graph with the literal
     network either way.
     """
-    from spdpose.train.network import DeformNet, DeformNetConfig
-
     checkpoint = Path(checkpoint)
     state, extras = load_state_dict(checkpoint)
     try:

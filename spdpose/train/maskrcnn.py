@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 
 from spdpose.categories import CATEGORIES
 from spdpose.errors import InputError, SpdposeError
@@ -152,7 +153,6 @@ def export_maskrcnn(weights: str | Path, out: str | Path, *, coco: bool = False,
         min_size, max_size: torchvision's internal resize of the input, px.
     """
     import onnx
-    import onnxruntime as ort
     import torch
 
     weights, out = Path(weights), Path(out)

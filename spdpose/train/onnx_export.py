@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 import torch
 
 from spdpose.errors import InputError
@@ -49,7 +50,6 @@ def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, 
             written).
     """
     import onnx
-    import onnxruntime as ort
 
     net = net.eval()
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",

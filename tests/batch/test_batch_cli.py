@@ -174,7 +174,7 @@ def test_stdin_frames_start_before_stdin_closes(frames, tiny_model, tmp_path):
                                   "model and nocs maps", "no model", "bad workers"])
 def test_usage_errors_exit_2(case, frames, tiny_model, tmp_path, monkeypatch):
     if case == "no model":  # an installation without the bundled model files
-        monkeypatch.setattr("spdpose.models.default_deformnet", lambda: None)
+        monkeypatch.setattr("spdpose.commands.common.default_deformnet", lambda: None)
     folder = frames(tmp_path / "in", 1)
     (tmp_path / "file").write_text("x")
     args = {
