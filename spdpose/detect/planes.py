@@ -1,0 +1,123 @@
+"""Planes of a depth frame: the support (table) and the walls, by RANSAC."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+
+@dataclass(frozen=True)
+class ScenePlane:
+    """A plane ``normal . p + offset = 0``, normal towards the camera side (offset > 0).
+
+    Attributes:
+        normal: (3,) float64, unit, camera frame.
+        offset: m (the camera's height over the plane).
+        n_inliers: sampled points within the RANSAC distance.
+        extent_m: the largest side of the inliers' bounding box, m.
+    """
+
+    normal: np.ndarray
+    offset: float
+    n_inliers: int
+    extent_m: float
+
+    @property
+    def up(self) -> float:
+        """How much the normal points up in the camera frame (camera y points down)."""
+        return float(-self.normal[1])
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Signed distances (N,) of (N, 3) points from the plane, positive on the camera side, m."""
+        return np.asarray(points, np.float64) @ self.normal + self.offset
+
+
+def oriented(normal: np.ndarray, offset: float) -> tuple[np.ndarray, float]:
+    """The unit normal and offset of a plane with the camera (origin) on its positive side."""
+    normal = np.asarray(normal, np.float64)
+    norm = float(np.linalg.norm(normal))
+    normal, offset = normal / norm, float(offset) / norm
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return normal, offset
+
+
+def refit(points: np.ndarray, normal: np.ndarray, offset: float, distance_m: float
+          ) -> tuple[np.ndarray, float]:
+    """Least-squares plane through the points within ``distance_m`` of a RANSAC plane.
+
+    RANSAC's plane passes through three sampled points; the least-squares one through all
+    inliers gives heights over the table that are not biased by the sample's noise.
+    """
+    near = np.abs(points @ normal + offset) < distance_m
+    if near.sum() < 3:
+        return normal, offset
+    sel = points[near]
+    centre = sel.mean(axis=0)
+    _, _, vt = np.linalg.svd(sel - centre, full_matrices=False)
+    n = vt[2]
+    if n @ normal < 0:
+        n = -n
+    return oriented(n, -float(n @ centre))
+
+
+def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 0.012,
+                min_fraction: float = 0.04, iterations: int = 400, seed: int = 0
+                ) -> list[ScenePlane]:
+    """Large planes of a point cloud, largest first (Open3D ``segment_plane``, repeated on what
+    the planes found so far leave).
+
+    Args:
+        points: (N, 3) float, metres, camera frame (a sample of the frame's depth points).
+        max_planes: most planes taken.
+        distance_m: RANSAC inlier distance, m.
+        min_fraction: a plane needs at least this fraction of ``points`` as inliers.
+        seed: Open3D's RANSAC seed (Open3D keeps it in its own global generator).
+
+    Returns:
+        The planes, each refitted by least squares to its inliers.
+    """
+    pts = np.asarray(points, np.float64)
+    if len(pts) < 3:
+        return []
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    o3d.utility.random.seed(seed)
+    keep = np.arange(len(pts))
+    planes: list[ScenePlane] = []
+    min_inliers = max(3, int(min_fraction * len(pts)))
+    for _ in range(max_planes):
+        if len(keep) < min_inliers:
+            break
+        model, inliers = cloud.select_by_index(keep).segment_plane(distance_m, 3, iterations)
+        if len(inliers) < min_inliers:
+            break
+        normal, offset = oriented(model[:3], model[3])
+        normal, offset = refit(pts[keep], normal, offset, distance_m)
+        sel = pts[keep[inliers]]
+        extent = float(np.max(np.percentile(sel, 98, axis=0) - np.percentile(sel, 2, axis=0)))
+        planes.append(ScenePlane(normal, offset, len(inliers), extent))
+        keep = np.delete(keep, inliers)
+    return planes
+
+
+def support_and_walls(planes: list[ScenePlane], *, min_up: float = 0.3,
+                      wall_extent_m: float = 0.8, same_deg: float = 20.0
+                      ) -> tuple[ScenePlane | None, list[ScenePlane]]:
+    """The support plane (the largest plane facing up) and the walls (the other large planes
+    that do not face up: :attr:`ScenePlane.up` below ``min_up`` and an extent of at least
+    ``wall_extent_m``; smaller ones can be objects' faces, a laptop's screen).
+    """
+    up = [p for p in planes if p.up >= min_up]
+    support = max(up, key=lambda p: p.n_inliers) if up else None
+    walls: list[ScenePlane] = []
+    for p in planes:
+        if p.up >= min_up or p.extent_m < wall_extent_m:
+            continue
+        # RANSAC takes a noisy wall in two slices at a small angle; the second slice, extended,
+        # would cut into the objects standing in front of the wall.
+        if any(float(p.normal @ w.normal) > np.cos(np.radians(same_deg)) for w in walls):
+            continue
+        walls.append(p)
+    return support, walls

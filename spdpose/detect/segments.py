@@ -1,0 +1,288 @@
+"""What stands on the support plane: candidate pixels, their Euclidean clusters, and the
+joining of pieces of one object.
+
+All points are in the camera frame (OpenCV: x right, y down, z forward), metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from spdpose.detect.planes import ScenePlane
+from spdpose.geometry.camera import Intrinsics
+
+
+def pixel_points(depth_m: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Back-projection of every pixel.
+
+    Args:
+        depth_m: (H, W) float, metres (0 = missing).
+
+    Returns:
+        (H, W, 3) float32 points, metres (0 where the depth is missing).
+    """
+    h, w = depth_m.shape
+    z = depth_m.astype(np.float32)
+    u = (np.arange(w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
+    v = (np.arange(h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
+    return np.stack([z * u[None, :], z * v[:, None], z], axis=-1)
+
+
+def plane_basis(normal: np.ndarray) -> np.ndarray:
+    """(2, 3) orthonormal in-plane axes of a plane with the unit ``normal`` (3,)."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    a = np.cross(normal, ref)
+    a /= np.linalg.norm(a)
+    return np.stack([a, np.cross(normal, a)])
+
+
+def inside_hull(hull_xy: np.ndarray, query_xy: np.ndarray, *, margin_m: float,
+                cell_m: float = 0.01) -> np.ndarray:
+    """Whether points lie inside the convex hull of other points grown by ``margin_m``, in
+    plane coordinates.
+
+    Args:
+        hull_xy: (N, 2) float, m (N >= 3).
+        query_xy: (M, 2) float, m.
+
+    Returns:
+        (M,) bool.
+    """
+    hull = cv2.convexHull(hull_xy.astype(np.float32)).reshape(-1, 2)
+    lo = hull.min(axis=0) - margin_m - 2 * cell_m
+    size = np.ceil((hull.max(axis=0) + margin_m + 2 * cell_m - lo) / cell_m).astype(int) + 1
+    grid = np.zeros((size[1], size[0]), np.uint8)
+    cv2.fillConvexPoly(grid, np.round((hull - lo) / cell_m).astype(np.int32), 1)
+    r = int(round(margin_m / cell_m))
+    if r > 0:
+        grid = cv2.dilate(grid, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+    ij = np.round((query_xy - lo) / cell_m).astype(int)
+    ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < size[0]) & (ij[:, 1] < size[1])
+    out = np.zeros(len(query_xy), bool)
+    out[ok] = grid[ij[ok, 1], ij[ok, 0]] > 0
+    return out
+
+
+@dataclass
+class SceneGeometry:
+    """A frame's points against its support plane.
+
+    Attributes:
+        support: the table; walls: the large planes that do not face up.
+        points: (H, W, 3) float32, metres; valid: (H, W) bool (depth present and in range).
+        heights: (H, W) float32 heights over the support, m (0 where not valid).
+        candidate: (H, W) bool, the pixels that may belong to an object standing on it.
+    """
+
+    support: ScenePlane
+    walls: list[ScenePlane]
+    points: np.ndarray
+    valid: np.ndarray
+    heights: np.ndarray
+    candidate: np.ndarray
+
+
+def candidate_pixels(points: np.ndarray, valid: np.ndarray, support: ScenePlane,
+                     walls: list[ScenePlane], *, min_height_m: float, max_height_m: float,
+                     table_m: float, wall_band_m: float, footprint_margin_m: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Heights over the support and the pixels that may be objects on it: between
+    ``min_height_m`` and ``max_height_m`` over it (the printed markers lying on the table stay
+    below), not within ``wall_band_m`` of a wall nor behind a wall that backs the table, and
+    over the table (its points' convex hull on the plane, grown by ``footprint_margin_m``: a
+    laptop's screen leans back over its holes).
+
+    Args:
+        points: (H, W, 3) float32, m; valid: (H, W) bool.
+        table_m: points this close to the support are the table.
+
+    Returns:
+        heights (H, W) float32, m (0 off ``valid``); candidate (H, W) bool.
+    """
+    flat = points[valid].astype(np.float64)
+    h = support.height(flat)
+    heights = np.zeros(valid.shape, np.float32)
+    heights[valid] = h
+    cand = (h >= min_height_m) & (h <= max_height_m)
+    table = np.abs(h) < table_m
+    for wall in walls:
+        dist = wall.height(flat)
+        cand &= np.abs(dist) > wall_band_m
+        # Behind a wall that backs the table (the table on its camera side) nothing stands on
+        # it; a cabinet's front below the table's edge has the table behind it instead.
+        if table.any() and np.median(dist[table]) > 0:
+            cand &= dist > 0
+    if table.sum() >= 3:
+        basis = plane_basis(support.normal)
+        sel = np.flatnonzero(cand)
+        cand[sel] = inside_hull(flat[table][::7] @ basis.T, flat[sel] @ basis.T,
+                                margin_m=footprint_margin_m)
+    else:
+        cand[:] = False
+    candidate = np.zeros(valid.shape, bool)
+    candidate[valid] = cand
+    return heights, candidate
+
+
+def clusters(points: np.ndarray, pixels: np.ndarray, *, eps_m: float, stride: int = 2,
+             min_points: int = 4) -> np.ndarray:
+    """Euclidean clusters of some pixels' points (Open3D ``cluster_dbscan`` on every
+    ``stride``-th pixel in both directions, the labels spread to the pixels between).
+
+    Args:
+        points: (H, W, 3) float32, m; pixels: (H, W) bool, the pixels to cluster.
+        eps_m: DBSCAN's neighbourhood radius, m.
+
+    Returns:
+        (H, W) int32 labels, 0 for none, 1.. per cluster.
+    """
+    sampled = np.zeros_like(pixels)
+    sampled[::stride, ::stride] = pixels[::stride, ::stride]
+    ys, xs = np.nonzero(sampled)
+    if len(ys) == 0:
+        return np.zeros(pixels.shape, np.int32)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        points[ys, xs].astype(np.float64)))
+    lab = np.asarray(cloud.cluster_dbscan(eps_m, min_points))
+    small = np.zeros(pixels.shape, np.float32)
+    small[ys, xs] = lab + 1
+    spread = cv2.dilate(small, np.ones((stride + 1, stride + 1), np.uint8)).astype(np.int32)
+    return np.where(pixels, spread, 0)
+
+
+def diameter(xy: np.ndarray) -> float:
+    """Largest distance between two of the (N, 2) points, m (over their convex hull)."""
+    hull = cv2.convexHull(xy.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    d = hull[:, None, :] - hull[None, :, :]
+    return float(np.sqrt((d ** 2).sum(-1)).max())
+
+
+@dataclass
+class Segment:
+    """A group of candidate pixels: an object or a piece of one.
+
+    Attributes:
+        mask: (H, W) bool.
+        points: (N, 3) float64, m; heights: (N,) over the support, m; xy: (N, 2) in-plane
+            coordinates, m (the footprint on the table).
+        box: (y1, x1, y2, x2) pixel bounds, inclusive; diam: the footprint's diameter, m.
+    """
+
+    mask: np.ndarray
+    points: np.ndarray
+    heights: np.ndarray
+    xy: np.ndarray
+    box: tuple[int, int, int, int] = field(init=False)
+    diam: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        ys, xs = np.nonzero(self.mask)
+        self.box = (int(ys.min()), int(xs.min()), int(ys.max()), int(xs.max()))
+        self.diam = diameter(self.xy)
+
+    @property
+    def top(self) -> float:
+        """Height of its top over the support (98th percentile: robust to flying pixels), m."""
+        return float(np.percentile(self.heights, 98))
+
+    @property
+    def base(self) -> float:
+        """Height of its lowest part over the support (2nd percentile), m."""
+        return float(np.percentile(self.heights, 2))
+
+    def extents(self) -> np.ndarray:
+        """(3,) spreads (2nd-98th percentile) of the points along their principal axes,
+        largest first, m.
+        """
+        c = self.points - self.points.mean(axis=0)
+        _, vecs = np.linalg.eigh(c.T @ c)
+        proj = c @ vecs[:, ::-1]
+        return np.percentile(proj, 98, axis=0) - np.percentile(proj, 2, axis=0)
+
+
+def segments_of(labels: np.ndarray, points: np.ndarray, heights: np.ndarray,
+                support: ScenePlane, min_pixels: int) -> list[Segment]:
+    """One :class:`Segment` per label (0 = none) with at least ``min_pixels`` pixels.
+
+    Args:
+        labels: (H, W) int; points: (H, W, 3) m; heights: (H, W) m.
+    """
+    n = int(labels.max())
+    if n == 0:
+        return []
+    basis = plane_basis(support.normal)
+    counts = np.bincount(labels.ravel(), minlength=n + 1)
+    out = []
+    for k in np.flatnonzero(counts[1:] >= min_pixels) + 1:
+        mask = labels == k
+        p = points[mask].astype(np.float64)
+        out.append(Segment(mask, p, heights[mask].astype(np.float64), p @ basis.T))
+    return out
+
+
+def join(a: Segment, b: Segment) -> Segment:
+    """The two segments as one."""
+    return Segment(a.mask | b.mask, np.concatenate([a.points, b.points]),
+                   np.concatenate([a.heights, b.heights]), np.concatenate([a.xy, b.xy]))
+
+
+def gap(a: Segment, b: Segment, max_points: int = 800) -> float:
+    """Smallest 3D distance between the two segments' points (each evenly subsampled to at
+    most ``max_points``), m.
+    """
+    pa = a.points[:: max(1, len(a.points) // max_points)]
+    pb = b.points[:: max(1, len(b.points) // max_points)]
+    ca = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pa))
+    cb = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pb))
+    return float(np.min(np.asarray(ca.compute_point_cloud_distance(cb))))
+
+
+def boxes_near(a: Segment, b: Segment, radius_px: int) -> bool:
+    """Whether the segments' pixel bounds come within ``radius_px`` of each other."""
+    (ya0, xa0, ya1, xa1), (yb0, xb0, yb1, xb1) = a.box, b.box
+    return not (ya0 - radius_px > yb1 or yb0 - radius_px > ya1
+                or xa0 - radius_px > xb1 or xb0 - radius_px > xa1)
+
+
+def same_object(a: Segment, b: Segment, *, gap_m: float = 0.015, growth_m: float = 0.015,
+                keyboard_gap_m: float = 0.06) -> bool:
+    """Whether two segments are pieces of one object.
+
+    - A container's inside and outside, cut apart at the rim: they nearly touch (``gap_m``)
+      and together are hardly wider on the table (``growth_m``) than the wider piece; two
+      objects side by side make a wider footprint.
+    - A laptop's keyboard (low, wide, broken off by depth holes) and its screen (a tall flat
+      piece): within ``keyboard_gap_m``.
+    """
+    for low, tall in ((a, b), (b, a)):
+        if low.top < 0.05 and low.diam >= 0.12 and tall.top >= 0.1:
+            e = tall.extents()
+            if e[0] >= 0.2 and e[2] < 0.25 * e[0] and gap(low, tall) < keyboard_gap_m:
+                return True
+    if diameter(np.concatenate([a.xy, b.xy])) > max(a.diam, b.diam) + growth_m:
+        return False
+    return gap(a, b) < gap_m
+
+
+def merge_segments(segs: list[Segment], *, radius_px: int = 40) -> list[Segment]:
+    """Segments joined, largest first, while two of them are pieces of one object
+    (:func:`same_object`; only pairs within ``radius_px`` in the image are tried).
+    """
+    segs = sorted(segs, key=lambda s: -len(s.points))
+    changed = True
+    while changed:
+        changed = False
+        for i in range(len(segs)):
+            for j in range(i + 1, len(segs)):
+                if boxes_near(segs[i], segs[j], radius_px) and same_object(segs[i], segs[j]):
+                    segs[i] = join(segs[i], segs[j])
+                    del segs[j]
+                    changed = True
+                    break
+            if changed:
+                break
+    return segs
