@@ -144,7 +144,7 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
     if seg.diam > s.max_width_m:
         return "too wide"
     if len(seg.points) >= s.min_points and seg.top >= s.min_top_m:
-        e = seg.extents()
+        e = seg.extents
         if e[2] < s.flat_ratio * e[0] and e[0] < s.board_max_m:
             return "a standing flat board"
     return None
@@ -221,7 +221,7 @@ def box_diagonal_m(seg: Segment) -> float:
     """The diagonal of the segment's visible extent, m (a lower bound of the object's box's:
     the far side is hidden).
     """
-    return float(np.linalg.norm(seg.extents()))
+    return float(np.linalg.norm(seg.extents))
 
 
 class GeometricDetector:

@@ -7,6 +7,7 @@ All points are in the camera frame (OpenCV: x right, y down, z forward), metres.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -103,26 +104,26 @@ def candidate_pixels(points: np.ndarray, valid: np.ndarray, support: ScenePlane,
     Returns:
         heights (H, W) float32, m (0 off ``valid``); candidate (H, W) bool.
     """
-    flat = points[valid].astype(np.float64)
-    h = support.height(flat)
+    flat = points[valid]
+    h = flat @ support.normal.astype(np.float32) + np.float32(support.offset)
     heights = np.zeros(valid.shape, np.float32)
     heights[valid] = h
-    cand = (h >= min_height_m) & (h <= max_height_m)
     table = np.abs(h) < table_m
-    for wall in walls:
-        dist = wall.height(flat)
-        cand &= np.abs(dist) > wall_band_m
-        # Behind a wall that backs the table (the table on its camera side) nothing stands on
-        # it; a cabinet's front below the table's edge has the table behind it instead.
-        if table.any() and np.median(dist[table]) > 0:
-            cand &= dist > 0
+    sel = np.flatnonzero((h >= min_height_m) & (h <= max_height_m))
+    cand = np.zeros(len(flat), bool)
     if table.sum() >= 3:
-        basis = plane_basis(support.normal)
-        sel = np.flatnonzero(cand)
+        keep = np.ones(len(sel), bool)
+        for wall in walls:
+            dist = wall.height(flat[sel])
+            keep &= np.abs(dist) > wall_band_m
+            # Behind a wall that backs the table (the table on its camera side) nothing stands
+            # on it; a cabinet's front below the table's edge has the table behind it instead.
+            if np.median(wall.height(flat[table][::7])) > 0:
+                keep &= dist > 0
+        sel = sel[keep]
+        basis = plane_basis(support.normal).astype(np.float32)
         cand[sel] = inside_hull(flat[table][::7] @ basis.T, flat[sel] @ basis.T,
                                 margin_m=footprint_margin_m)
-    else:
-        cand[:] = False
     candidate = np.zeros(valid.shape, bool)
     candidate[valid] = cand
     return heights, candidate
@@ -155,10 +156,16 @@ def clusters(points: np.ndarray, pixels: np.ndarray, *, eps_m: float, stride: in
 
 
 def diameter(xy: np.ndarray) -> float:
-    """Largest distance between two of the (N, 2) points, m (over their convex hull)."""
-    hull = cv2.convexHull(xy.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-    d = hull[:, None, :] - hull[None, :, :]
-    return float(np.sqrt((d ** 2).sum(-1)).max())
+    """Robust diameter of (N, 2) points, m: the spread (2nd-98th percentile) along their
+    principal axis, so that a few flying pixels at a depth edge do not count.
+    """
+    if len(xy) < 3:
+        return 0.0
+    c = xy - xy.mean(axis=0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    proj = c @ vecs[:, -1]
+    lo, hi = np.percentile(proj, [2, 98])
+    return float(hi - lo)
 
 
 @dataclass
@@ -166,34 +173,38 @@ class Segment:
     """A group of candidate pixels: an object or a piece of one.
 
     Attributes:
-        mask: (H, W) bool.
+        pixels: (N,) int64 flat indices into the (H, W) frame; shape: (H, W).
         points: (N, 3) float64, m; heights: (N,) over the support, m; xy: (N, 2) in-plane
             coordinates, m (the footprint on the table).
-        box: (y1, x1, y2, x2) pixel bounds, inclusive; diam: the footprint's diameter, m.
+        box: (y1, x1, y2, x2) pixel bounds, inclusive; diam: the footprint's robust diameter,
+            m; top, base: the heights of its top and bottom (98th and 2nd percentiles: robust
+            to flying pixels), m.
     """
 
-    mask: np.ndarray
+    pixels: np.ndarray
+    shape: tuple[int, int]
     points: np.ndarray
     heights: np.ndarray
     xy: np.ndarray
     box: tuple[int, int, int, int] = field(init=False)
     diam: float = field(init=False)
+    top: float = field(init=False)
+    base: float = field(init=False)
 
     def __post_init__(self) -> None:
-        ys, xs = np.nonzero(self.mask)
+        ys, xs = np.divmod(self.pixels, self.shape[1])
         self.box = (int(ys.min()), int(xs.min()), int(ys.max()), int(xs.max()))
         self.diam = diameter(self.xy)
+        self.base, self.top = (float(v) for v in np.percentile(self.heights, [2, 98]))
 
     @property
-    def top(self) -> float:
-        """Height of its top over the support (98th percentile: robust to flying pixels), m."""
-        return float(np.percentile(self.heights, 98))
+    def mask(self) -> np.ndarray:
+        """(H, W) bool."""
+        out = np.zeros(self.shape, bool)
+        out.flat[self.pixels] = True
+        return out
 
-    @property
-    def base(self) -> float:
-        """Height of its lowest part over the support (2nd percentile), m."""
-        return float(np.percentile(self.heights, 2))
-
+    @cached_property
     def extents(self) -> np.ndarray:
         """(3,) spreads (2nd-98th percentile) of the points along their principal axes,
         largest first, m.
@@ -211,23 +222,29 @@ def segments_of(labels: np.ndarray, points: np.ndarray, heights: np.ndarray,
     Args:
         labels: (H, W) int; points: (H, W, 3) m; heights: (H, W) m.
     """
-    n = int(labels.max())
-    if n == 0:
+    flat = labels.ravel()
+    idx = np.flatnonzero(flat)
+    if len(idx) == 0:
         return []
     basis = plane_basis(support.normal)
-    counts = np.bincount(labels.ravel(), minlength=n + 1)
+    order = idx[np.argsort(flat[idx], kind="stable")]
+    ids, starts, counts = np.unique(flat[order], return_index=True, return_counts=True)
+    pts, hts = points.reshape(-1, 3), heights.ravel()
     out = []
-    for k in np.flatnonzero(counts[1:] >= min_pixels) + 1:
-        mask = labels == k
-        p = points[mask].astype(np.float64)
-        out.append(Segment(mask, p, heights[mask].astype(np.float64), p @ basis.T))
+    for start, count in zip(starts, counts, strict=True):
+        if count < min_pixels:
+            continue
+        pix = order[start:start + count]
+        p = pts[pix].astype(np.float64)
+        out.append(Segment(pix, labels.shape, p, hts[pix].astype(np.float64), p @ basis.T))
     return out
 
 
 def join(a: Segment, b: Segment) -> Segment:
     """The two segments as one."""
-    return Segment(a.mask | b.mask, np.concatenate([a.points, b.points]),
-                   np.concatenate([a.heights, b.heights]), np.concatenate([a.xy, b.xy]))
+    return Segment(np.concatenate([a.pixels, b.pixels]), a.shape,
+                   np.concatenate([a.points, b.points]), np.concatenate([a.heights, b.heights]),
+                   np.concatenate([a.xy, b.xy]))
 
 
 def gap(a: Segment, b: Segment, max_points: int = 800) -> float:
@@ -260,10 +277,11 @@ def same_object(a: Segment, b: Segment, *, gap_m: float = 0.015, growth_m: float
     """
     for low, tall in ((a, b), (b, a)):
         if low.top < 0.05 and low.diam >= 0.12 and tall.top >= 0.1:
-            e = tall.extents()
+            e = tall.extents
             if e[0] >= 0.2 and e[2] < 0.25 * e[0] and gap(low, tall) < keyboard_gap_m:
                 return True
-    if diameter(np.concatenate([a.xy, b.xy])) > max(a.diam, b.diam) + growth_m:
+    union = np.concatenate([a.xy[:: max(1, len(a.xy) // 400)], b.xy[:: max(1, len(b.xy) // 400)]])
+    if diameter(union) > max(a.diam, b.diam) + growth_m:
         return False
     return gap(a, b) < gap_m
 
@@ -273,16 +291,22 @@ def merge_segments(segs: list[Segment], *, radius_px: int = 40) -> list[Segment]
     (:func:`same_object`; only pairs within ``radius_px`` in the image are tried).
     """
     segs = sorted(segs, key=lambda s: -len(s.points))
+    apart: set[tuple[int, int]] = set()  # pairs already found apart (segments never change)
     changed = True
     while changed:
         changed = False
         for i in range(len(segs)):
             for j in range(i + 1, len(segs)):
-                if boxes_near(segs[i], segs[j], radius_px) and same_object(segs[i], segs[j]):
-                    segs[i] = join(segs[i], segs[j])
-                    del segs[j]
-                    changed = True
-                    break
+                a, b = segs[i], segs[j]
+                if (id(a), id(b)) in apart or not boxes_near(a, b, radius_px):
+                    continue
+                if not same_object(a, b):
+                    apart.add((id(a), id(b)))
+                    continue
+                segs[i] = join(a, b)
+                del segs[j]
+                changed = True
+                break
             if changed:
                 break
     return segs
