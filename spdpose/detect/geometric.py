@@ -31,7 +31,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spdpose.categories import CATEGORIES, PLAUSIBLE_DIAGONAL_M
+from spdpose.categories import CATEGORIES
+from spdpose.detect.categorise import categorise, classifier_probabilities, size_likelihoods
 from spdpose.detect.classifier import InstanceClassifier, load_classifier
 from spdpose.detect.detection import Detection
 from spdpose.detect.planes import find_planes, support_and_walls
@@ -40,6 +41,7 @@ from spdpose.detect.segments import (
     Segment,
     candidate_pixels,
     clusters,
+    grid_clusters,
     merge_segments,
     pixel_points,
     segments_of,
@@ -67,7 +69,9 @@ class GeometricSettings:
     """Thresholds of the geometric detector (lengths in metres).
 
     Attributes:
-        sample_stride: RANSAC sees every n-th pixel in both directions.
+        work_stride: the geometry works on every n-th pixel in both directions (the masks come
+            back at full resolution); the pixel counts below are at that resolution.
+        sample_stride: RANSAC sees every n-th of those pixels in both directions.
         plane_distance_m: RANSAC inlier distance; also what counts as the table.
         min_up: a support plane's normal has at least this component along the camera's up.
         wall_extent_m: a non-up plane at least this large is a wall.
@@ -84,13 +88,14 @@ class GeometricSettings:
             depth, its top is between min_top_m and max_top_m, its bottom reaches down to
             max_base_m over the table.
         flat_ratio, board_max_m: a piece whose thinnest extent is below flat_ratio times its
-            largest, and whose largest is below board_max_m, is a standing board (a laptop's
-            screen is larger).
+            middle one (at least 8 cm), and whose largest is below board_max_m, is a standing
+            board (a laptop's screen is larger).
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
         seed: RANSAC's seed.
     """
 
-    sample_stride: int = 8
+    work_stride: int = 2
+    sample_stride: int = 4
     plane_distance_m: float = 0.012
     min_up: float = 0.3
     wall_extent_m: float = 0.8
@@ -100,16 +105,19 @@ class GeometricSettings:
     footprint_margin_m: float = 0.10
     max_depth_m: float = 4.0
     cluster_eps_m: float = 0.012
+    clustering: str = "dbscan"
+    edge_relative: float = 0.015
     max_width_m: float = 0.55
     wide_wall_band_m: float = 0.04
-    min_pixels: int = 10
-    min_points: int = 150
+    min_pixels: int = 4
+    min_points: int = 40
     min_top_m: float = 0.03
     max_top_m: float = 0.42
     max_base_m: float = 0.04
-    flat_ratio: float = 0.12
+    flat_ratio: float = 0.15
     board_max_m: float = 0.25
-    grow_px: int = 3
+    grow_px: int = 2
+    categoriser: str = "size"
     seed: int = 0
 
 
@@ -145,7 +153,8 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
         return "too wide"
     if len(seg.points) >= s.min_points and seg.top >= s.min_top_m:
         e = seg.extents
-        if e[2] < s.flat_ratio * e[0] and e[0] < s.board_max_m:
+        # A board is wide both ways and thin; a bottle's or can's visible half is not.
+        if e[2] < s.flat_ratio * e[1] and e[1] >= 0.08 and e[0] < s.board_max_m:
             return "a standing flat board"
     return None
 
@@ -185,20 +194,46 @@ def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_p
     return m.astype(bool)
 
 
+def cluster(points: np.ndarray, pixels: np.ndarray, s: GeometricSettings) -> np.ndarray:
+    """(H, W) int32 instance labels of the ``pixels`` (0: none), by ``s.clustering``."""
+    if s.clustering == "dbscan":
+        return clusters(points, pixels, eps_m=s.cluster_eps_m, stride=1)
+    return grid_clusters(points[..., 2], pixels, relative=s.edge_relative,
+                         absolute_m=s.cluster_eps_m)
+
+
+def split_wide(seg: Segment, geo: SceneGeometry, s: GeometricSettings,
+               depth: int = 2) -> list[Segment]:
+    """The objects in a segment too wide to be one: what joins them is mostly a plane (the
+    table's back ledge, a wall's foot, boards leaning on the wall), so the largest plane of the
+    segment's points is taken off (when it is wide, ``max_width_m``) and the rest clustered
+    again, down to ``depth`` planes.
+    """
+    planes = find_planes(seg.points[:: max(1, len(seg.points) // 3000)],
+                         distance_m=s.plane_distance_m, max_planes=1, min_fraction=0.15,
+                         iterations=100, seed=s.seed)
+    if not planes or planes[0].extent_m < s.max_width_m:
+        return []
+    keep = np.zeros(geo.valid.size, bool)
+    keep[seg.pixels[np.abs(planes[0].height(seg.points)) > s.plane_distance_m]] = True
+    parts = segments_of(cluster(geo.points, keep.reshape(geo.valid.shape), s), geo.points,
+                        geo.heights, geo.support, s.min_pixels)
+    out = []
+    for part in parts:
+        out.append(part)
+        if depth > 1 and part.diam > s.max_width_m and part.top <= s.max_top_m:
+            out.extend(split_wide(part, geo, s, depth - 1))
+    return out
+
+
 def segments_on_support(geo: SceneGeometry, s: GeometricSettings
                         ) -> tuple[list[Segment], list[tuple[Segment, str]]]:
     """The object segments of a frame and the rejected ones with the reason."""
-    labels = clusters(geo.points, geo.candidate, eps_m=s.cluster_eps_m)
+    labels = cluster(geo.points, geo.candidate, s)
     segs = segments_of(labels, geo.points, geo.heights, geo.support, s.min_pixels)
-    flat_points = geo.points.reshape(-1, 3)
-    for seg in [g for g in segs if g.diam > s.max_width_m and g.top <= s.max_top_m]:
-        # Objects joined through what stands along a wall (the table's back ledge, boards
-        # leaning on it): without the points near the walls they come apart.
-        keep = seg.mask.copy()
-        for wall in geo.walls:
-            keep &= (np.abs(wall.height(flat_points)) >= s.wide_wall_band_m).reshape(keep.shape)
-        segs.extend(segments_of(clusters(geo.points, keep, eps_m=s.cluster_eps_m), geo.points,
-                                geo.heights, geo.support, s.min_pixels))
+    wide = [g for g in segs if g.diam > s.max_width_m and g.top <= s.max_top_m]
+    for seg in wide:
+        segs.extend(split_wide(seg, geo, s))
     rejected: list[tuple[Segment, str]] = []
     pieces = []
     for seg in segs:
@@ -238,7 +273,7 @@ class GeometricDetector:
     needs_depth = True
 
     def __init__(self, classifier: InstanceClassifier | str | Path | None = None, *,
-                 settings: GeometricSettings | None = None, score_threshold: float = 0.5,
+                 settings: GeometricSettings | None = None, score_threshold: float = 0.3,
                  threads: int = 0):
         if classifier is None:
             classifier = Path(__file__).resolve().parents[1] / "models" / CLASSIFIER_FILE
@@ -273,7 +308,11 @@ class GeometricDetector:
         if score_threshold is None:
             score_threshold = self.default_score_threshold
         s = self.settings
-        geo = scene_geometry(np.asarray(depth_m, np.float32), intrinsics, s)
+        st = s.work_stride
+        small = np.asarray(depth_m, np.float32)[::st, ::st]
+        # Pixel (u, v) of the subsampled frame is pixel (st u, st v) of the frame.
+        geo = scene_geometry(small, Intrinsics(intrinsics.fx / st, intrinsics.fy / st,
+                                               intrinsics.cx / st, intrinsics.cy / st), s)
         if geo is None:
             self.last = {"support": None}
             raise NoSupportPlane()
@@ -282,24 +321,24 @@ class GeometricDetector:
         dets = []
         for k, seg in enumerate(kept, start=1):
             mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px)
-            bbox = mask_bbox(mask)
-            if bbox is not None:
-                dets.append(Detection(k, CATEGORIES[0], 1.0, mask, bbox))
+            if st > 1:
+                mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
+                                  interpolation=cv2.INTER_NEAREST).astype(bool)
+            # A segment has pixels, so its mask is never empty.
+            dets.append(Detection(k, CATEGORIES[0], 1.0, mask, mask_bbox(mask)))
         if not dets:
             return []
-        classified = self.classifier.classify(rgb, depth_m, intrinsics, dets, [1.0] * len(dets))
-        by_id = {seg_k: seg for seg_k, seg in enumerate(kept, start=1)}
+        probs = classifier_probabilities(self.classifier, rgb, depth_m, intrinsics, dets)
+        if s.categoriser == "classifier":
+            likes = np.ones_like(probs)
+        else:
+            likes = np.stack([size_likelihoods(seg.top, seg.diam) for seg in kept])
         out = []
-        for det in classified:
-            seg = by_id[det.instance_id]
-            if det.score < score_threshold:
-                rejected.append((seg, f"no category ({det.category} {det.score:.2f})"))
+        for det, seg, (category, score) in zip(dets, kept, categorise(probs, likes),
+                                               strict=True):
+            if score < score_threshold:
+                rejected.append((seg, f"no category ({category} {score:.2f})"))
                 continue
-            # The visible extent is a lower bound of the box (its far side is hidden): only
-            # too large is decisive.
-            if box_diagonal_m(seg) > PLAUSIBLE_DIAGONAL_M[det.category][1]:
-                rejected.append((seg, f"too large for a {det.category}"))
-                continue
-            out.append(det)
+            out.append(replace(det, category=category, score=score))
         out.sort(key=lambda d: -d.score)
         return [replace(d, instance_id=k) for k, d in enumerate(out[:max_objects], start=1)]

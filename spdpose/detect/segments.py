@@ -14,6 +14,7 @@ import numpy as np
 import open3d as o3d
 
 from spdpose.detect.planes import ScenePlane
+from spdpose.detect.rgbd import depth_edges
 from spdpose.geometry.camera import Intrinsics
 
 
@@ -153,6 +154,29 @@ def clusters(points: np.ndarray, pixels: np.ndarray, *, eps_m: float, stride: in
     small[ys, xs] = lab + 1
     spread = cv2.dilate(small, np.ones((stride + 1, stride + 1), np.uint8)).astype(np.int32)
     return np.where(pixels, spread, 0)
+
+
+def grid_clusters(depth_m: np.ndarray, pixels: np.ndarray, *, relative: float,
+                  absolute_m: float, grow: int = 0) -> np.ndarray:
+    """Connected components of some pixels, cut where the depth jumps between neighbours
+    (:func:`spdpose.detect.rgbd.depth_edges`); the edge pixels go back to the component beside
+    them (``grow`` dilation steps). A fast stand-in for Euclidean clustering on the image grid.
+
+    Args:
+        depth_m: (H, W) float, metres; pixels: (H, W) bool.
+
+    Returns:
+        (H, W) int32 labels, 0 for none.
+    """
+    cores = (pixels & ~depth_edges(np.where(pixels, depth_m, 0), relative, absolute_m))
+    _, lab = cv2.connectedComponents(cores.astype(np.uint8), connectivity=8)
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(grow):
+        missing = pixels & (lab == 0)
+        if not missing.any():
+            break
+        lab = np.where(missing, cv2.dilate(lab.astype(np.float32), kernel).astype(np.int32), lab)
+    return lab.astype(np.int32)
 
 
 def diameter(xy: np.ndarray) -> float:
