@@ -7,17 +7,18 @@ Steps (:class:`GeometricSettings` holds every threshold):
    the support is the largest plane facing up, the walls are the other large ones.
 2. Candidates: points 1-42 cm over the support, off the walls, over the table
    (:func:`spdpose.detect.segments.candidate_pixels`).
-3. Euclidean clusters of the candidates (Open3D ``cluster_dbscan``). A cluster wider than any
-   object (objects joined by the table's back ledge or a wall's foot) is clustered again
-   without the points near the walls.
+3. Clusters of the candidates: connected pixels cut at depth jumps (or Euclidean clusters,
+   Open3D ``cluster_dbscan``). A cluster wider than any object (objects joined by the table's
+   back ledge or a wall's foot) loses its largest plane and is clustered again.
 4. Pieces that cannot be objects are dropped before joining (too tall: walls, furniture; too
    wide; standing flat boards), the pieces of one object joined (a mug's inside and outside, a
    laptop's keyboard and screen), and what is left filtered (few points, flat on the table,
-   not standing on it).
+   not standing on it). A laptop's lid seen alone gets its keyboard (black keys give the depth
+   camera little to see) from where it must lie: in front of the lid, on the table.
 5. Each instance's mask (its pixels, grown over the depth-edge pixels beside them and the
-   depth holes inside its outline) goes to the instance classifier; an instance whose class
-   probability is below the score threshold, or whose size no object of that category has, is
-   rejected (a box, a book), not forced into a category.
+   depth holes inside its outline) gets its category from the instance classifier's
+   probabilities times a metric size likelihood (:mod:`spdpose.detect.categorise`); an instance
+   whose score is below the threshold is rejected (a box, a book), not forced into a category.
 
 When no support plane is found the detector cannot say anything: :meth:`detect` raises
 :class:`NoSupportPlane`, so that the caller can warn and use another detector.
@@ -42,8 +43,10 @@ from spdpose.detect.segments import (
     candidate_pixels,
     clusters,
     grid_clusters,
+    join,
     merge_segments,
     pixel_points,
+    plane_basis,
     segments_of,
 )
 from spdpose.errors import InputError
@@ -79,7 +82,10 @@ class GeometricSettings:
         wall_band_m: candidates keep this far off a wall.
         footprint_margin_m: how far outside the table's visible points an object may reach.
         max_depth_m: depth beyond this is ignored.
-        cluster_eps_m: DBSCAN's radius.
+        clustering: ``grid`` (connected pixels, cut where the depth jumps by more than
+            ``cluster_eps_m`` or ``edge_relative`` times the depth: fast) or ``dbscan``
+            (Euclidean clusters of radius ``cluster_eps_m``, Open3D ``cluster_dbscan``:
+            bridges small depth holes, about 1.5x slower per frame).
         max_width_m: a piece wider than this on the table is no object of the six.
         wide_wall_band_m: a too wide piece is clustered again without its points this near a
             wall.
@@ -105,7 +111,7 @@ class GeometricSettings:
     footprint_margin_m: float = 0.10
     max_depth_m: float = 4.0
     cluster_eps_m: float = 0.012
-    clustering: str = "dbscan"
+    clustering: str = "grid"
     edge_relative: float = 0.015
     max_width_m: float = 0.55
     wide_wall_band_m: float = 0.04
@@ -115,7 +121,7 @@ class GeometricSettings:
     max_top_m: float = 0.42
     max_base_m: float = 0.04
     flat_ratio: float = 0.15
-    board_max_m: float = 0.25
+    board_max_m: float = 0.2
     grow_px: int = 2
     categoriser: str = "size"
     seed: int = 0
@@ -140,7 +146,7 @@ def scene_geometry(depth_m: np.ndarray, intrinsics: Intrinsics, s: GeometricSett
         points, valid, support, walls, min_height_m=s.min_height_m,
         max_height_m=s.max_height_m, table_m=s.plane_distance_m, wall_band_m=s.wall_band_m,
         footprint_margin_m=s.footprint_margin_m)
-    return SceneGeometry(support, walls, points, valid, heights, candidate)
+    return SceneGeometry(support, walls, points, valid, heights, candidate, intrinsics)
 
 
 def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
@@ -226,6 +232,71 @@ def split_wide(seg: Segment, geo: SceneGeometry, s: GeometricSettings,
     return out
 
 
+def is_lid(seg: Segment, s: GeometricSettings) -> bool:
+    """Whether a segment looks like a laptop's open lid alone: flat, at least ``board_max_m``
+    long, standing on the table.
+    """
+    e = seg.extents
+    return bool(e[0] >= s.board_max_m and e[2] < s.flat_ratio * e[1] and seg.base < 0.03)
+
+
+def keyboard_pixels(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> np.ndarray:
+    """The pixels of the keyboard in front of a laptop's lid, (H, W) bool.
+
+    A black keyboard gives the depth camera little to see, so the keyboard is placed where it
+    must be: on the table, in front of the lid's bottom edge (on the side the lid faces, which
+    is the camera's side when the screen is seen), as wide as the lid and as deep as the lid is
+    long. Its pixels are those with points there less than 5 cm over the table, and those
+    without depth inside its outline in the image.
+    """
+    n_t = geo.support.normal
+    centred = lid.points - lid.points.mean(axis=0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    normal = vecs[:, 0]
+    if normal @ -lid.points.mean(axis=0) < 0:
+        normal = -normal
+    forward = normal - (normal @ n_t) * n_t
+    if np.linalg.norm(forward) < 0.2:  # a lid lying flat: nothing in front of it
+        return np.zeros(geo.valid.shape, bool)
+    forward /= np.linalg.norm(forward)
+    across = np.cross(n_t, forward)
+    low = lid.points[lid.heights < lid.base + 0.02]
+    base = low.mean(axis=0)
+    half = 0.5 * float(np.ptp(low @ across)) + 0.01
+    depth = max(float(lid.extents[1]), 0.7 * float(lid.extents[0])) + 0.02
+    rel = geo.points - base
+    along, side = rel @ forward, rel @ across
+    inside = (np.abs(side) <= half) & (along >= 0) & (along <= depth)
+    pixels = geo.valid & inside & (geo.heights < 0.05) & (geo.heights > -0.02)
+    corners = np.array([base + a * forward + b * across
+                        for a, b in ((0, -half), (0, half), (depth, half), (depth, -half))])
+    h, w = geo.valid.shape
+    z = corners @ np.array([0.0, 0.0, 1.0])
+    if np.all(z > 0):
+        fx = geo.intrinsics.fx
+        uv = np.c_[corners[:, 0] * fx / z + geo.intrinsics.cx,
+                   corners[:, 1] * geo.intrinsics.fy / z + geo.intrinsics.cy]
+        outline = np.zeros((h, w), np.uint8)
+        cv2.fillConvexPoly(outline, np.round(uv).astype(np.int32), 1)
+        pixels |= (outline > 0) & ~geo.valid
+    return pixels
+
+
+def with_keyboard(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> Segment:
+    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined."""
+    board = keyboard_pixels(lid, geo, s).ravel()
+    board[lid.pixels] = False
+    with_depth = np.flatnonzero(board & geo.valid.ravel())
+    holes = np.flatnonzero(board & ~geo.valid.ravel())
+    out = lid
+    if len(with_depth):
+        p = geo.points.reshape(-1, 3)[with_depth].astype(np.float64)
+        out = join(lid, Segment(with_depth, lid.shape, p,
+                                geo.heights.ravel()[with_depth].astype(np.float64),
+                                p @ plane_basis(geo.support.normal).T))
+    return replace(out, holes=np.concatenate([out.holes, holes]))
+
+
 def segments_on_support(geo: SceneGeometry, s: GeometricSettings
                         ) -> tuple[list[Segment], list[tuple[Segment, str]]]:
     """The object segments of a frame and the rejected ones with the reason."""
@@ -242,8 +313,19 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             rejected.append((seg, why))
         else:
             pieces.append(seg)
+    merged = merge_segments(pieces)
+    for k, seg in enumerate(merged):
+        if seg is not None and is_lid(seg, s):
+            merged[k] = with_keyboard(seg, geo, s)
+            # Pieces of the keyboard found on their own are now part of the laptop.
+            inside = np.zeros(seg.mask.size, bool)
+            inside[merged[k].pixels] = True
+            inside[merged[k].holes] = True
+            for j, other in enumerate(merged):
+                if j != k and other is not None and inside[other.pixels].mean() > 0.5:
+                    merged[j] = None
     kept = []
-    for seg in merge_segments(pieces):
+    for seg in (g for g in merged if g is not None):
         why = not_an_object(seg, s)
         if why:
             rejected.append((seg, why))

@@ -78,6 +78,7 @@ class SceneGeometry:
         points: (H, W, 3) float32, metres; valid: (H, W) bool (depth present and in range).
         heights: (H, W) float32 heights over the support, m (0 where not valid).
         candidate: (H, W) bool, the pixels that may belong to an object standing on it.
+        intrinsics: the camera at this resolution.
     """
 
     support: ScenePlane
@@ -86,6 +87,7 @@ class SceneGeometry:
     valid: np.ndarray
     heights: np.ndarray
     candidate: np.ndarray
+    intrinsics: Intrinsics
 
 
 def candidate_pixels(points: np.ndarray, valid: np.ndarray, support: ScenePlane,
@@ -203,6 +205,7 @@ class Segment:
         box: (y1, x1, y2, x2) pixel bounds, inclusive; diam: the footprint's robust diameter,
             m; top, base: the heights of its top and bottom (98th and 2nd percentiles: robust
             to flying pixels), m.
+        holes: flat indices of pixels without depth that belong to it too (a keyboard's).
     """
 
     pixels: np.ndarray
@@ -214,6 +217,7 @@ class Segment:
     diam: float = field(init=False)
     top: float = field(init=False)
     base: float = field(init=False)
+    holes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __post_init__(self) -> None:
         ys, xs = np.divmod(self.pixels, self.shape[1])
@@ -226,6 +230,7 @@ class Segment:
         """(H, W) bool."""
         out = np.zeros(self.shape, bool)
         out.flat[self.pixels] = True
+        out.flat[self.holes] = True
         return out
 
     @cached_property
@@ -268,7 +273,7 @@ def join(a: Segment, b: Segment) -> Segment:
     """The two segments as one."""
     return Segment(np.concatenate([a.pixels, b.pixels]), a.shape,
                    np.concatenate([a.points, b.points]), np.concatenate([a.heights, b.heights]),
-                   np.concatenate([a.xy, b.xy]))
+                   np.concatenate([a.xy, b.xy]), holes=np.concatenate([a.holes, b.holes]))
 
 
 def gap(a: Segment, b: Segment, max_points: int = 800) -> float:
@@ -289,23 +294,38 @@ def boxes_near(a: Segment, b: Segment, radius_px: int) -> bool:
                 or xa0 - radius_px > xb1 or xb0 - radius_px > xa1)
 
 
-def same_object(a: Segment, b: Segment, *, gap_m: float = 0.015, growth_m: float = 0.015,
+def flat(seg: Segment, ratio: float = 0.15) -> bool:
+    """Whether the segment's points lie on a plane: its thinnest extent is below ``ratio``
+    times its middle one.
+    """
+    e = seg.extents
+    return bool(e[2] < ratio * e[1])
+
+
+def same_object(a: Segment, b: Segment, *, gap_m: float = 0.04, growth_m: float = 0.015,
                 keyboard_gap_m: float = 0.06) -> bool:
     """Whether two segments are pieces of one object.
 
-    - A container's inside and outside, cut apart at the rim: they nearly touch (``gap_m``)
-      and together are hardly wider on the table (``growth_m``) than the wider piece; two
-      objects side by side make a wider footprint.
-    - A laptop's keyboard (low, wide, broken off by depth holes) and its screen (a tall flat
+    - A container's inside and outside, cut apart at the rim's depth edge: they lie within
+      ``gap_m`` of each other, their footprints on the table share a centre (closer than half
+      the wider one's diameter), and together they are hardly wider (``growth_m``) than the
+      wider piece; two objects side by side or one behind the other make a wider footprint.
+      Flat pieces (a laptop's lid, a board) are no container's.
+    - A laptop's keyboard (low, wide, broken off by depth holes) and its lid (a tall flat
       piece): within ``keyboard_gap_m``.
     """
     for low, tall in ((a, b), (b, a)):
         if low.top < 0.05 and low.diam >= 0.12 and tall.top >= 0.1:
             e = tall.extents
-            if e[0] >= 0.2 and e[2] < 0.25 * e[0] and gap(low, tall) < keyboard_gap_m:
+            if e[0] >= 0.2 and flat(tall) and gap(low, tall) < keyboard_gap_m:
                 return True
+    wider = max(a.diam, b.diam)
+    if np.linalg.norm(a.xy.mean(axis=0) - b.xy.mean(axis=0)) > 0.5 * wider:
+        return False
+    if flat(a) or flat(b):
+        return False
     union = np.concatenate([a.xy[:: max(1, len(a.xy) // 400)], b.xy[:: max(1, len(b.xy) // 400)]])
-    if diameter(union) > max(a.diam, b.diam) + growth_m:
+    if diameter(union) > wider + growth_m:
         return False
     return gap(a, b) < gap_m
 
