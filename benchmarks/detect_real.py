@@ -32,8 +32,15 @@ import cv2
 import numpy as np
 
 from spdpose.categories import category_of
+from spdpose.detect.categorise import categorise, classifier_probabilities, size_likelihoods
 from spdpose.detect.detection import Detection, detections_from_files
-from spdpose.detect.geometric import GeometricDetector, NoSupportPlane
+from spdpose.detect.geometric import (
+    GeometricDetector,
+    NoSupportPlane,
+    scene_geometry,
+    segment_of_mask,
+    working_frame,
+)
 from spdpose.detect.registry import open_segmenter
 from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.geometry.camera import Intrinsics, preset
@@ -188,6 +195,44 @@ def evaluate(name: str, detector, shared: Path, synth: Path | None,
     return out
 
 
+def categoriser_table(shared: Path, synth: Path | None) -> dict:
+    """Categories of the true masks (standing objects on synthetic frames): the classifier
+    alone, the metric size alone, and their product (the geometric detector's rule).
+    """
+    det = GeometricDetector()
+    s = det.settings
+    frames = [(n, f, t) for n, f, t in real_frames(shared) if t]
+    if synth is not None:
+        frames += [(n, f, [o for o, tip in zip(t, tipped, strict=True) if not tip])
+                   for n, f, t, tipped in synth_frames(synth)]
+    counts = {"real": {}, "synthetic": {}}
+    for name, frame, truth in frames:
+        key = "synthetic" if name[0].isdigit() else "real"
+        geo = scene_geometry(*working_frame(frame.depth.metres, frame.intrinsics,
+                                            s.work_stride), s)
+        if geo is None:
+            continue
+        dets, segs = [], []
+        for k, (cat, mask) in enumerate(truth, start=1):
+            seg = segment_of_mask(geo, mask[::s.work_stride, ::s.work_stride])
+            if seg is not None and mask.any():
+                dets.append(Detection(k, cat, 1.0, mask, mask_box(mask)))
+                segs.append(seg)
+        if not dets:
+            continue
+        probs = classifier_probabilities(det.classifier, frame.rgb, frame.depth.metres,
+                                         frame.intrinsics, dets)
+        likes = np.stack([size_likelihoods(g.top, g.diam) for g in segs])
+        for rule, (p, lk) in {"classifier": (probs, np.ones_like(probs)),
+                              "size": (np.ones_like(probs), likes),
+                              "classifier x size": (probs, likes)}.items():
+            row = counts[key].setdefault(rule, [0, 0])
+            for d, (cat, _) in zip(dets, categorise(p, lk), strict=True):
+                row[0] += cat == d.category
+                row[1] += 1
+    return counts
+
+
 def open_detector(name: str):
     """A detector by its ``--detector`` name."""
     if name == "geometric":
@@ -224,6 +269,10 @@ def main() -> None:  # noqa: D103
                   f"{syn['standing']}), right category {100 * syn['right'] / syn['standing']:.1f}"
                   f" %, false {syn['false']}, no plane {syn['no_plane']}, median "
                   f"{syn['median_ms']:.0f} ms")
+    results["categoriser"] = categoriser_table(args.shared, args.synth)
+    print("categories of the true masks (real: cppf-demo hand masks, scene5 boxes' masks):")
+    for key, rows in results["categoriser"].items():
+        print(f"  {key:9s} " + "  ".join(f"{rule} {r[0]}/{r[1]}" for rule, r in rows.items()))
     if args.json:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
 

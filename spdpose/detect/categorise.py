@@ -41,13 +41,17 @@ class SizeWindow:
 #: scale ranges (``spdpose.synth.scene.SCALE_RANGE_M``, box diagonals), with room for partial
 #: views (a footprint seen from one side is narrower than the object).
 SIZES: dict[str, SizeWindow] = {
-    "bottle": SizeWindow((0.10, 0.36), (0.04, 0.13), (1.3, 8.0)),
+    "bottle": SizeWindow((0.14, 0.36), (0.04, 0.13), (1.3, 8.0)),
     "bowl": SizeWindow((0.03, 0.12), (0.09, 0.27), (0.15, 0.8)),
     "camera": SizeWindow((0.05, 0.17), (0.07, 0.21), (0.35, 1.8)),
     "can": SizeWindow((0.06, 0.21), (0.04, 0.11), (1.0, 4.5)),
     "laptop": SizeWindow((0.07, 0.36), (0.17, 0.55), (0.2, 1.5)),
     "mug": SizeWindow((0.05, 0.16), (0.06, 0.18), (0.4, 1.9)),
 }
+
+#: The size likelihood never falls below this: the size vetoes no category alone (a partial
+#: view can look smaller or wider than the object), it tips the classifier's close calls.
+FLOOR = 0.15
 
 #: How far (as a fraction of the violated bound) a size may lie outside its window for the
 #: likelihood to fall to exp(-1/2).
@@ -71,9 +75,10 @@ def size_likelihoods(height_m: float, width_m: float) -> np.ndarray:
     whose top is ``height_m`` over the table and whose footprint is ``width_m`` across.
     """
     aspect = height_m / max(width_m, 1e-3)
-    return np.array([window_likelihood(height_m, SIZES[c].height)
-                     * window_likelihood(width_m, SIZES[c].width)
-                     * window_likelihood(aspect, SIZES[c].aspect) for c in CATEGORIES])
+    fit = np.array([window_likelihood(height_m, SIZES[c].height)
+                    * window_likelihood(width_m, SIZES[c].width)
+                    * window_likelihood(aspect, SIZES[c].aspect) for c in CATEGORIES])
+    return FLOOR + (1.0 - FLOOR) * fit
 
 
 def classifier_probabilities(classifier: InstanceClassifier, rgb: np.ndarray,

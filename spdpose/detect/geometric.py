@@ -341,6 +341,31 @@ def box_diagonal_m(seg: Segment) -> float:
     return float(np.linalg.norm(seg.extents))
 
 
+def working_frame(depth_m: np.ndarray, intrinsics: Intrinsics, stride: int
+                  ) -> tuple[np.ndarray, Intrinsics]:
+    """Every ``stride``-th pixel of a depth map and the camera of that image: its pixel
+    (u, v) is the frame's pixel (stride u, stride v).
+    """
+    small = np.asarray(depth_m, np.float32)[::stride, ::stride]
+    return small, Intrinsics(intrinsics.fx / stride, intrinsics.fy / stride,
+                             intrinsics.cx / stride, intrinsics.cy / stride)
+
+
+def segment_of_mask(geo: SceneGeometry, mask: np.ndarray) -> Segment | None:
+    """The segment of a given mask's pixels with depth over the table (for categorising given
+    masks the way the detector's own are); None when none has depth.
+
+    Args:
+        mask: (H, W) bool at the geometry's resolution.
+    """
+    pixels = np.flatnonzero((mask & geo.valid).ravel())
+    if len(pixels) < 3:
+        return None
+    p = geo.points.reshape(-1, 3)[pixels].astype(np.float64)
+    return Segment(pixels, mask.shape, p, geo.heights.ravel()[pixels].astype(np.float64),
+                   p @ plane_basis(geo.support.normal).T)
+
+
 class GeometricDetector:
     """Objects standing on the support plane, categorised by the instance classifier.
 
@@ -372,6 +397,37 @@ class GeometricDetector:
         return {"kind": KIND, "name": "geometric", "settings": asdict(self.settings),
                 "classifier": self.classifier.info()}
 
+    def propose(self, depth_m: np.ndarray, intrinsics: Intrinsics
+                ) -> list[tuple[np.ndarray, Segment]]:
+        """Class-agnostic proposals: what stands on the support plane.
+
+        Args:
+            depth_m: (H, W) float metres (0 = missing).
+
+        Returns:
+            (mask (H, W) bool, its segment at the working resolution) per proposal, largest
+            first.
+
+        Raises:
+            NoSupportPlane: the depth shows no support plane.
+        """
+        s = self.settings
+        st = s.work_stride
+        geo = scene_geometry(*working_frame(depth_m, intrinsics, st), s)
+        if geo is None:
+            self.last = {"support": None}
+            raise NoSupportPlane()
+        kept, rejected = segments_on_support(geo, s)
+        self.last = {"support": geo.support, "walls": geo.walls, "rejected": rejected}
+        out = []
+        for seg in sorted(kept, key=lambda g: -len(g.pixels)):
+            mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px)
+            if st > 1:
+                mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
+                                  interpolation=cv2.INTER_NEAREST).astype(bool)
+            out.append((mask, seg))
+        return out
+
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
                score_threshold: float | None = None, max_objects: int | None = None,
                intrinsics: Intrinsics | None = None) -> list[Detection]:
@@ -380,7 +436,7 @@ class GeometricDetector:
         Args:
             rgb: (H, W, 3) uint8 RGB; depth_m: (H, W) float metres (0 = missing); required.
             intrinsics: the camera; required.
-            score_threshold: minimum class probability; None: :attr:`default_score_threshold`.
+            score_threshold: minimum score; None: :attr:`default_score_threshold`.
 
         Raises:
             NoSupportPlane: the depth shows no support plane.
@@ -389,35 +445,21 @@ class GeometricDetector:
             raise InputError(None, "the geometric detector needs the depth and the intrinsics")
         if score_threshold is None:
             score_threshold = self.default_score_threshold
-        s = self.settings
-        st = s.work_stride
-        small = np.asarray(depth_m, np.float32)[::st, ::st]
-        # Pixel (u, v) of the subsampled frame is pixel (st u, st v) of the frame.
-        geo = scene_geometry(small, Intrinsics(intrinsics.fx / st, intrinsics.fy / st,
-                                               intrinsics.cx / st, intrinsics.cy / st), s)
-        if geo is None:
-            self.last = {"support": None}
-            raise NoSupportPlane()
-        kept, rejected = segments_on_support(geo, s)
-        self.last = {"support": geo.support, "walls": geo.walls, "rejected": rejected}
-        dets = []
-        for k, seg in enumerate(kept, start=1):
-            mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px)
-            if st > 1:
-                mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
-                                  interpolation=cv2.INTER_NEAREST).astype(bool)
-            # A segment has pixels, so its mask is never empty.
-            dets.append(Detection(k, CATEGORIES[0], 1.0, mask, mask_bbox(mask)))
-        if not dets:
+        proposals = self.propose(depth_m, intrinsics)
+        if not proposals:
             return []
+        # A segment has pixels, so its mask is never empty.
+        dets = [Detection(k, CATEGORIES[0], 1.0, mask, mask_bbox(mask))
+                for k, (mask, _) in enumerate(proposals, start=1)]
         probs = classifier_probabilities(self.classifier, rgb, depth_m, intrinsics, dets)
-        if s.categoriser == "classifier":
+        if self.settings.categoriser == "classifier":
             likes = np.ones_like(probs)
         else:
-            likes = np.stack([size_likelihoods(seg.top, seg.diam) for seg in kept])
+            likes = np.stack([size_likelihoods(seg.top, seg.diam) for _, seg in proposals])
         out = []
-        for det, seg, (category, score) in zip(dets, kept, categorise(probs, likes),
-                                               strict=True):
+        rejected = self.last["rejected"]
+        for det, (_, seg), (category, score) in zip(dets, proposals, categorise(probs, likes),
+                                                    strict=True):
             if score < score_threshold:
                 rejected.append((seg, f"no category ({category} {score:.2f})"))
                 continue

@@ -1,0 +1,357 @@
+"""The geometric detector: proposals on ray-cast scenes with known instances, the categoriser on
+held-out synthetic views, and the real frame's hand masks."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from spdpose.categories import CATEGORIES
+from spdpose.detect.categorise import categorise, classifier_probabilities, size_likelihoods
+from spdpose.detect.detection import Detection, detections_from_files
+from spdpose.detect.geometric import (
+    GeometricDetector,
+    NoSupportPlane,
+    scene_geometry,
+    segment_of_mask,
+    working_frame,
+)
+from spdpose.detect.planes import find_planes, support_and_walls
+from spdpose.geometry.camera import Intrinsics, preset
+from spdpose.io.nocs_files import read_instance_mask
+from spdpose.pipeline.predictor import load_frame
+from spdpose.pipeline.preprocess import mask_bbox
+from spdpose.synth.generate import GeneratorConfig, generate_scenes
+
+from ..conftest import shared_data
+
+CAMERA = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
+HAND_MASKS = "tests/data/real275-cppf-demo"
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """An upright cylinder on the table: centre (x, z) in the table's frame, m."""
+
+    x: float
+    z: float
+    radius: float
+    height: float
+
+
+@dataclass(frozen=True)
+class Cup:
+    """An upright open cup (a mug without handle, a deep bowl): outer radius, wall, height, m."""
+
+    x: float
+    z: float
+    radius: float
+    height: float
+    wall: float = 0.005
+    floor: float = 0.015
+
+
+@dataclass(frozen=True)
+class Block:
+    """An axis-aligned box on the table: centre (x, z), half sizes, height, m."""
+
+    x: float
+    z: float
+    half_x: float
+    half_z: float
+    height: float
+
+
+def camera_pose(distance: float, elevation_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """World -> camera rotation and the camera's centre for a camera looking at the table's
+    origin from ``distance`` at ``elevation_deg`` above the table (world y up)."""
+    e = np.radians(elevation_deg)
+    centre = np.array([0.0, distance * np.sin(e), -distance * np.cos(e)])
+    forward = -centre / np.linalg.norm(centre)
+    right = np.cross(forward, np.array([0.0, 1.0, 0.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return np.stack([right, down, forward]), centre
+
+
+def render(shapes, *, table: bool = True, distance: float = 1.0, elevation_deg: float = 45.0,
+           wall_z: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact depth (H, W) metres and instance ids (0: none, k + 1: shapes[k]) of upright
+    cylinders and blocks on a table (the plane y = 0, 1.2 m square) and an optional wall (the
+    plane z = wall_z facing the camera)."""
+    rot, centre = camera_pose(distance, elevation_deg)
+    v, u = np.mgrid[0:CAMERA.height, 0:CAMERA.width].astype(np.float64)
+    rays_cam = np.stack([(u - CAMERA.cx) / CAMERA.fx, (v - CAMERA.cy) / CAMERA.fy,
+                         np.ones_like(u)], axis=-1)
+    d = rays_cam @ rot  # world directions, z_cam = 1 per unit t: t is the depth
+    o = centre
+    best = np.full(u.shape, np.inf)
+    ids = np.zeros(u.shape, np.int32)
+
+    def take(t, hit, k):
+        hit = hit & (t > 0) & (t < best)
+        best[hit] = t[hit]
+        ids[hit] = k
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if table:
+            t = -o[1] / d[..., 1]
+            p = o + t[..., None] * d
+            take(t, (np.abs(p[..., 0]) < 0.6) & (np.abs(p[..., 2]) < 0.6), 0)
+        if wall_z is not None:
+            t = (wall_z - o[2]) / d[..., 2]
+            take(t, np.isfinite(t), 0)
+        for k, s in enumerate(shapes, start=1):
+            if isinstance(s, Cup):
+                ox, oz = o[0] - s.x, o[2] - s.z
+                a = d[..., 0] ** 2 + d[..., 2] ** 2
+                b = 2 * (ox * d[..., 0] + oz * d[..., 2])
+                disc = b * b - 4 * a * (ox ** 2 + oz ** 2 - s.radius ** 2)
+                t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+                y = o[1] + t * d[..., 1]
+                take(t, (disc >= 0) & (y >= 0) & (y <= s.height), k)
+                # Through the opening: the far inner wall, or the inner floor.
+                t_top = (s.height - o[1]) / d[..., 1]
+                p = o + t_top[..., None] * d
+                r2 = (p[..., 0] - s.x) ** 2 + (p[..., 2] - s.z) ** 2
+                inner = s.radius - s.wall
+                take(t_top, (r2 <= s.radius ** 2) & (r2 > inner ** 2), k)
+                opening = r2 <= inner ** 2
+                disc_in = b * b - 4 * a * (ox ** 2 + oz ** 2 - inner ** 2)
+                t_far = (-b + np.sqrt(np.maximum(disc_in, 0))) / (2 * a)
+                y_far = o[1] + t_far * d[..., 1]
+                t_floor = (s.floor - o[1]) / d[..., 1]
+                t_in = np.where(y_far >= s.floor, t_far, t_floor)
+                take(t_in, opening & (disc_in >= 0), k)
+            elif isinstance(s, Cylinder):
+                ox, oz = o[0] - s.x, o[2] - s.z
+                a = d[..., 0] ** 2 + d[..., 2] ** 2
+                b = 2 * (ox * d[..., 0] + oz * d[..., 2])
+                c = ox ** 2 + oz ** 2 - s.radius ** 2
+                disc = b * b - 4 * a * c
+                t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+                y = o[1] + t * d[..., 1]
+                take(t, (disc >= 0) & (y >= 0) & (y <= s.height), k)
+                t = (s.height - o[1]) / d[..., 1]
+                p = o + t[..., None] * d
+                take(t, (p[..., 0] - s.x) ** 2 + (p[..., 2] - s.z) ** 2 <= s.radius ** 2, k)
+            else:
+                lo = np.array([s.x - s.half_x, 0.0, s.z - s.half_z])
+                hi = np.array([s.x + s.half_x, s.height, s.z + s.half_z])
+                t1, t2 = (lo - o) / d, (hi - o) / d
+                tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+                tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+                take(tmin, tmax >= tmin, k)
+    depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+    return depth, ids
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+def matched(masks: list[np.ndarray], ids: np.ndarray, n: int) -> list[float]:
+    """Per true instance 1..n, the best IoU of a proposal."""
+    return [max((iou(m, ids == k) for m in masks), default=0.0) for k in range(1, n + 1)]
+
+
+@pytest.fixture(scope="module")
+def detector() -> GeometricDetector:
+    return GeometricDetector()
+
+
+def test_plane_with_boxes_and_cylinders(detector):
+    shapes = [Cylinder(-0.2, 0.0, 0.035, 0.12),   # a can
+              Cylinder(0.1, 0.15, 0.08, 0.07),    # a bowl-sized drum
+              Block(0.15, -0.15, 0.06, 0.04, 0.09)]
+    depth, ids = render(shapes)
+    proposals = detector.propose(depth, CAMERA)
+    assert len(proposals) == 3
+    assert min(matched([m for m, _ in proposals], ids, 3)) >= 0.8
+    plane = detector.last["support"]
+    assert plane.up > 0.6  # the table faces up in the camera frame
+    assert abs(plane.offset - np.sin(np.radians(45.0))) < 0.01  # the camera's height, m
+
+
+def test_touching_objects_separate(detector):
+    # A block and a cylinder side by side in the image, the cylinder 1 cm behind: the depth
+    # jumps between them.
+    shapes = [Block(0.0, 0.0, 0.05, 0.05, 0.10), Cylinder(0.04, 0.10, 0.04, 0.14)]
+    depth, ids = render(shapes)
+    proposals = detector.propose(depth, CAMERA)
+    assert len(proposals) == 2
+    assert min(matched([m for m, _ in proposals], ids, 2)) >= 0.7
+
+
+def test_rim_and_body_stay_one(detector):
+    # Open cups: the inside, seen over the rim, lies behind a depth edge.
+    shapes = [Cup(-0.1, 0.0, 0.045, 0.10), Cup(0.15, 0.05, 0.08, 0.07)]
+    depth, ids = render(shapes)
+    proposals = detector.propose(depth, CAMERA)
+    assert len(proposals) == 2
+    assert min(matched([m for m, _ in proposals], ids, 2)) >= 0.8
+
+
+def test_empty_table_gives_nothing(detector):
+    depth, _ = render([])
+    assert detector.propose(depth, CAMERA) == []
+    rgb = np.full(depth.shape + (3,), 128, np.uint8)
+    assert detector.detect(rgb, depth, intrinsics=CAMERA) == []
+
+
+def test_flat_things_on_the_table_are_dropped(detector):
+    # A printed marker board lying on the table (5 mm) and a standing board (a marker board).
+    shapes = [Block(0.0, 0.0, 0.1, 0.1, 0.005), Block(0.2, 0.1, 0.09, 0.004, 0.18)]
+    depth, _ = render(shapes)
+    assert detector.propose(depth, CAMERA) == []
+
+
+def test_no_plane_raises(detector):
+    # The camera looks at a wall: no plane faces up.
+    depth, _ = render([], table=False, wall_z=0.5)
+    assert (depth > 0).all()
+    rgb = np.zeros(depth.shape + (3,), np.uint8)
+    with pytest.raises(NoSupportPlane):
+        detector.detect(rgb, depth, intrinsics=CAMERA)
+    assert detector.last["support"] is None
+
+
+def test_walls_are_not_support():
+    depth, _ = render([], wall_z=0.5)
+    small, intr = working_frame(depth, CAMERA, 2)
+    geo_points = scene_geometry(small, intr, GeometricDetector().settings)
+    assert geo_points is not None
+    assert geo_points.support.up > 0.6
+    assert len(geo_points.walls) == 1 and geo_points.walls[0].up < 0.3
+    assert not geo_points.candidate.any()  # the wall's foot is not an object
+
+
+def test_find_planes_largest_first():
+    depth, _ = render([], wall_z=0.3)
+    valid = depth > 0
+    v, u = np.nonzero(valid)
+    z = depth[v, u]
+    pts = np.stack([(u - CAMERA.cx) * z / CAMERA.fx, (v - CAMERA.cy) * z / CAMERA.fy, z], 1)
+    planes = find_planes(pts[::50], seed=0)
+    assert planes[0].n_inliers >= planes[1].n_inliers
+    support, walls = support_and_walls(planes)
+    assert support is not None and walls
+
+
+def test_size_likelihoods_known_answers():
+    # (top height, footprint width) -> the most likely category, from real objects' sizes.
+    cases = {"can": (0.12, 0.066), "bowl": (0.07, 0.17), "laptop": (0.22, 0.34),
+             "bottle": (0.25, 0.08)}
+    for category, (h, w) in cases.items():
+        like = size_likelihoods(h, w)
+        assert like[CATEGORIES.index(category)] == like.max(), category
+    # Nothing is 1 m tall on a table.
+    assert size_likelihoods(1.0, 0.3).max() < 0.2
+
+
+def test_categorise_product():
+    probs = np.array([[0.5, 0.0, 0.0, 0.45, 0.05, 0.0]])  # bottle or can?
+    likes = size_likelihoods(0.12, 0.066)[None]           # can-sized
+    assert categorise(probs, likes)[0][0] == "can"
+
+
+@pytest.fixture(scope="module")
+def heldout_frames(tmp_path_factory):
+    """Six synthetic frames of the held-out seed 97 (the benchmark's set)."""
+    out = tmp_path_factory.mktemp("synth97")
+    generate_scenes(out, GeneratorConfig(preset("camera25"), seed=97), frames=6)
+    frames = []
+    for k in range(6):
+        label = json.loads((out / f"{k:04d}_label.json").read_text())
+        frame = load_frame(out / f"{k:04d}_color.png", out / f"{k:04d}_depth.png",
+                           Intrinsics(**label["intrinsics"]))
+        ids = read_instance_mask(out / f"{k:04d}_mask.png")
+        objs = [(i["category"], ids == i["instance_id"]) for i in label["instances"]
+                if not i["tipped"] and (ids == i["instance_id"]).sum() > 0]
+        frames.append((frame, objs))
+    return frames
+
+
+def test_categoriser_on_heldout_synthetic_views(detector, heldout_frames):
+    s = detector.settings
+    right = total = 0
+    for frame, objs in heldout_frames:
+        geo = scene_geometry(*working_frame(frame.depth.metres, frame.intrinsics,
+                                            s.work_stride), s)
+        dets, segs = [], []
+        for k, (cat, mask) in enumerate(objs, start=1):
+            seg = segment_of_mask(geo, mask[::s.work_stride, ::s.work_stride])
+            if seg is not None:
+                dets.append(Detection(k, cat, 1.0, mask, mask_bbox(mask)))
+                segs.append(seg)
+        probs = classifier_probabilities(detector.classifier, frame.rgb, frame.depth.metres,
+                                         frame.intrinsics, dets)
+        likes = np.stack([size_likelihoods(g.top, g.diam) for g in segs])
+        for d, (cat, _) in zip(dets, categorise(probs, likes), strict=True):
+            right += cat == d.category
+            total += 1
+    assert total >= 15
+    assert right / total >= 0.9  # measured: 170 of 172 on the 60 frames of the benchmark
+
+
+def test_proposals_on_heldout_synthetic(detector, heldout_frames):
+    found = total = 0
+    for frame, objs in heldout_frames:
+        masks = [m for m, _ in detector.propose(frame.depth.metres, frame.intrinsics)]
+        for _, mask in objs:
+            total += 1
+            found += max((iou(m, mask) for m in masks), default=0.0) >= 0.5
+    assert found / total >= 0.7  # measured on the 60 frames of the benchmark: 0.83
+
+
+def cppf_frame():
+    folder = shared_data("real", "real275-cppf-demo")
+    frame = load_frame(folder / "0000_color.png", folder / "0000_depth.png", preset("real275"))
+    dets = detections_from_files(f"{HAND_MASKS}/0000_mask.png", (frame.height, frame.width),
+                                 labels_path=f"{HAND_MASKS}/0000_labels.json")
+    return frame, dets
+
+
+def test_real_frame_hand_masks_categories(detector):
+    frame, dets = cppf_frame()
+    s = detector.settings
+    geo = scene_geometry(*working_frame(frame.depth.metres, frame.intrinsics, s.work_stride), s)
+    assert geo is not None and geo.support.up > 0.8
+    segs = [segment_of_mask(geo, d.mask[::2, ::2]) for d in dets]
+    probs = classifier_probabilities(detector.classifier, frame.rgb, frame.depth.metres,
+                                     frame.intrinsics, dets)
+    likes = np.stack([size_likelihoods(g.top, g.diam) for g in segs])
+    right = sum(c == d.category for d, (c, _) in zip(dets, categorise(probs, likes), strict=True))
+    assert right >= 5  # of 6
+
+
+def test_real_frame_detections(detector):
+    frame, truth = cppf_frame()
+    dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    right = 0
+    for t in truth:
+        right += any(d.category == t.category and iou(d.mask, t.mask) >= 0.5 for d in dets)
+    # Measured 2 of 6 (laptop with its keyboard, the front mug): a regression guard, not the
+    # issue's target (5 of 6).
+    assert right >= 2
+    assert len(dets) <= 6
+
+
+def test_primesense_frames_few_false_objects(detector):
+    folder = shared_data("real", "primesense-open3d")
+    from spdpose.io.intrinsics import load_intrinsics
+
+    camera = load_intrinsics(folder / "camera_primesense.json")
+    false = 0
+    for k in range(5):
+        frame = load_frame(folder / "color" / f"{k:05d}.jpg", folder / "depth" / f"{k:05d}.png",
+                           camera)
+        try:
+            false += len(detector.detect(frame.rgb, frame.depth.metres,
+                                         intrinsics=frame.intrinsics))
+        except NoSupportPlane:
+            pass
+    assert false <= 5  # measured 4 in 5 frames (small pieces of furniture at the frame's edge)
