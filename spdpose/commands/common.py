@@ -113,6 +113,10 @@ DEPTH_SCALE_OPTION = typer.Option(
 MODEL_OPTION = typer.Option(None, "--model", "-m", help="DeformNet ONNX file.")
 MAX_OBJECTS_OPTION = typer.Option(
     None, "--max-objects", help="Keep at most this many detections, best first.")
+DETECTOR_OPTION = typer.Option(
+    None, "--detector", help="What detects the objects when the frame brings no masks or "
+    "detections: geometric (default: what stands on the table, no training; falls back to the "
+    "segmenter when the depth shows no table) or segmenter (the bundled learnt RGB-D one).")
 OVERLAY_OPTION = typer.Option(False, "--overlay", help="Also write <stem>_overlay.png.")
 PLY_OPTION = typer.Option(True, "--ply/--no-ply", help="Write PLY reconstructions.")
 PLY_FRAME_OPTION = typer.Option(
@@ -130,3 +134,4 @@ REFINE_OPTION = typer.Option(
 TIMINGS_OPTION = typer.Option(
     True, "--timings/--no-timings",
     help="Record per-stage times; --no-timings makes the JSON byte-identical across runs.")
+

@@ -17,6 +17,7 @@ from spdpose.commands.common import (
     stderr_console,
     user_errors,
 )
+from spdpose.detect.choice import detector_choice
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
 from spdpose.io.intrinsics import resolve_intrinsics
@@ -72,7 +73,8 @@ def register(app: typer.Typer) -> None:
             "(rois, class_ids, scores, masks) or spdpose detections JSON."),
         segmenter: Path | None = typer.Option(
             None, "--segmenter", help="Segmenter ONNX (image-only instance segmenter or RGB-D "
-            "segmenter). Default: the bundled one, when the frame has no masks."),
+            "segmenter) to detect with."),
+        detector: str | None = common.DETECTOR_OPTION,
         score_threshold: float | None = typer.Option(
             None, "--score-threshold", help="Minimum detection score (segmenter, detections). "
             "Default: the segmenter file's own (spdpose.score_threshold; 0.7 for the bundled "
@@ -96,6 +98,7 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No logs on stderr."),
     ) -> None:
         """Estimate pose, metric size and shape of every detected object in one RGB-D frame."""
+        from spdpose.detect.default import open_detector
         from spdpose.pipeline.jobs import FrameFiles, predict_files
         from spdpose.pipeline.predictor import Predictor
 
@@ -109,13 +112,17 @@ def register(app: typer.Typer) -> None:
             if to_folder and Path(output).exists() and not Path(output).is_dir():
                 raise InputError(output, "output path exists and is not a folder")
             files = FrameFiles(rgb, depth, masks, meta, labels, nocs_map, detections)
-            if segmenter is None and not files.has_own_detections():
-
+            detector = detector_choice(detector, segmenter, files.has_own_detections())
+            if detector == "segmenter" and segmenter is None:
                 segmenter = default_segmenter()
                 if segmenter is not None:
                     console.print(f"detecting with the bundled segmenter {segmenter.name}",
                                   markup=False)
-            if not files.uses_segmenter(segmenter is not None):
+            elif detector == "geometric":
+                console.print("detecting with the geometric detector (what stands on the "
+                              "table; --detector segmenter for the learnt one)", markup=False)
+            use_detector = segmenter is not None or detector == "geometric"
+            if not files.uses_segmenter(use_detector):
                 files = files.with_companions()
                 if masks is None and detections is None:
                     console.print(f"using masks {files.masks}"
@@ -125,7 +132,9 @@ def register(app: typer.Typer) -> None:
             t0 = time.perf_counter()
             predictor = Predictor(model, threads=threads, max_window=max_window, device=device,
                                   refine=refine)
-            seg = open_segmenter(segmenter, threads=threads) if segmenter is not None else None
+            seg = (open_segmenter(segmenter, threads=threads) if segmenter is not None
+                   else open_detector(detector, threads=threads) if detector == "geometric"
+                   else None)
             load_ms = 1e3 * (time.perf_counter() - t0)
             options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
                                     overlay=overlay and to_folder)

@@ -42,20 +42,21 @@ from spdpose.detect.segments import (
     Segment,
     candidate_pixels,
     clusters,
+    concave_creases,
     grid_clusters,
     join,
     merge_segments,
+    pixel_normals,
     pixel_points,
     plane_basis,
     segments_of,
 )
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
+from spdpose.models import default_classifier
 from spdpose.pipeline.preprocess import mask_bbox
 
 KIND = "geometric"
-#: The bundled instance classifier's file name (in spdpose/models).
-CLASSIFIER_FILE = "classifier_lite.onnx"
 
 
 class NoSupportPlane(InputError):
@@ -113,6 +114,7 @@ class GeometricSettings:
     cluster_eps_m: float = 0.012
     clustering: str = "grid"
     edge_relative: float = 0.015
+    crease_cos: float = 1.0
     max_width_m: float = 0.55
     wide_wall_band_m: float = 0.04
     min_pixels: int = 4
@@ -204,8 +206,11 @@ def cluster(points: np.ndarray, pixels: np.ndarray, s: GeometricSettings) -> np.
     """(H, W) int32 instance labels of the ``pixels`` (0: none), by ``s.clustering``."""
     if s.clustering == "dbscan":
         return clusters(points, pixels, eps_m=s.cluster_eps_m, stride=1)
+    creases = None
+    if s.crease_cos < 1.0:
+        creases = concave_creases(points, pixel_normals(points), min_cos=s.crease_cos)
     return grid_clusters(points[..., 2], pixels, relative=s.edge_relative,
-                         absolute_m=s.cluster_eps_m)
+                         absolute_m=s.cluster_eps_m, creases=creases)
 
 
 def split_wide(seg: Segment, geo: SceneGeometry, s: GeometricSettings,
@@ -372,7 +377,8 @@ class GeometricDetector:
     Implements the :class:`spdpose.detect.onnx_segmenter.Segmenter` protocol.
 
     Args:
-        classifier: the instance classifier or its file; None: the bundled one.
+        classifier: the instance classifier or its file; None: the bundled one
+            (:func:`spdpose.models.default_classifier`).
         settings: the thresholds.
         score_threshold: default minimum class probability of a detection.
     """
@@ -383,7 +389,10 @@ class GeometricDetector:
                  settings: GeometricSettings | None = None, score_threshold: float = 0.3,
                  threads: int = 0):
         if classifier is None:
-            classifier = Path(__file__).resolve().parents[1] / "models" / CLASSIFIER_FILE
+            classifier = default_classifier()
+            if classifier is None:
+                raise InputError(None, "this installation has no bundled instance classifier "
+                                 "for the geometric detector")
         if not isinstance(classifier, InstanceClassifier):
             classifier = load_classifier(classifier, threads=threads)
         self.classifier = classifier

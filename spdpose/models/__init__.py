@@ -9,6 +9,7 @@ from pathlib import Path
 
 DEFAULT_DEFORMNET = "deformnet_lite.onnx"
 DEFAULT_SEGMENTER = "segmenter_lite.onnx"
+DEFAULT_CLASSIFIER = "classifier_lite.onnx"
 
 
 def _bundled(name: str) -> Path | None:
@@ -24,6 +25,11 @@ def default_deformnet() -> Path | None:
 def default_segmenter() -> Path | None:
     """Path of the bundled default segmenter, or None when this installation has none."""
     return _bundled(DEFAULT_SEGMENTER)
+
+
+def default_classifier() -> Path | None:
+    """Path of the bundled instance classifier, or None when this installation has none."""
+    return _bundled(DEFAULT_CLASSIFIER)
 
 
 def bundled_models() -> list[Path]:

@@ -131,6 +131,8 @@ def _predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsi
                                inputs=files.record())
     if use_segmenter:
         result.inputs["segmenter"] = {**segmenter.info(), "score_threshold": score_threshold}
+        # What the detector has to say about this frame (the geometric detector's fallback).
+        result.warnings.extend(getattr(segmenter, "warnings", []))
     t3 = time.perf_counter()
     stages = {"read": 1e3 * (t1 - t0), "detect": 1e3 * (t2 - t1), **result.timings_ms,
               "total": 1e3 * (t3 - t0)}
