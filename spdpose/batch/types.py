@@ -88,6 +88,8 @@ class WorkConfig:
         out_dir: output folder; None when the documents go to stdout and nothing is written.
         segmenter: instance segmenter ONNX path; with it, every frame's detections come from it
             (as ``predict --segmenter``), so frames need no mask files.
+        detector: what detects the objects of frames without masks, as ``predict --detector``
+            (None: :data:`spdpose.detect.choice.DEFAULT_DETECTOR`).
         score_threshold, max_objects: detection filtering, as in ``predict`` (None: the
             segmenter's own default threshold).
         device: where the DeformNet runs (``cpu``, ``cuda``), as ``predict --device``.
@@ -107,6 +109,7 @@ class WorkConfig:
     timings: bool = True
     out_dir: str | None = None
     segmenter: str | None = None
+    detector: str | None = None
     score_threshold: float | None = None
     max_objects: int | None = None
     device: str = "cpu"

@@ -14,6 +14,8 @@ from pathlib import Path
 
 from spdpose.batch.journal import document_line
 from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig, fixed_intrinsics
+from spdpose.detect.choice import detector_choice
+from spdpose.detect.default import open_detector
 from spdpose.detect.onnx_segmenter import Segmenter
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
@@ -80,15 +82,14 @@ class FrameWorker:
         files = FrameFiles(rgb, depth, nocs_map=nocs_map)
         if self.segmenter is not None:
             return files, self.segmenter
-        if files.has_own_detections():
+        choice = detector_choice(self.config.detector, None, files.has_own_detections())
+        if choice is None:
             return files, None
-        # No masks: the bundled segmenter, loaded on first need.
+        # No masks (or --detector): the detector, loaded on first need.
         if self._default_segmenter is None:
-
-            path = default_segmenter()
-            if path is None:
+            if choice == "segmenter" and default_segmenter() is None:
                 raise InputError(rgb, _NO_DETECTIONS)
-            self._default_segmenter = open_segmenter(path, threads=self.threads)
+            self._default_segmenter = open_detector(choice, threads=self.threads)
         return files, self._default_segmenter
 
     def process(self, task: FrameTask) -> FrameOutcome:

@@ -21,6 +21,7 @@ from spdpose.commands.common import (
     stderr_console,
     user_errors,
 )
+from spdpose.detect.choice import detector_choice
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
 from spdpose.pipeline.deformnet import DeformNetSession
@@ -87,6 +88,7 @@ def register(app: typer.Typer) -> None:
         segmenter: Path | None = typer.Option(
             None, "--segmenter", help="Instance segmenter ONNX: detections of every frame "
             "(no mask files needed)."),
+        detector: str | None = common.DETECTOR_OPTION,
         score_threshold: float | None = typer.Option(
             None, "--score-threshold", help="Minimum detection score (with --segmenter). "
             "Default: the segmenter file's own (spdpose.score_threshold; 0.7 for the bundled "
@@ -148,12 +150,13 @@ def register(app: typer.Typer) -> None:
             if segmenter is not None:
 
                 open_segmenter(segmenter, threads=1)
+            detector_choice(detector, segmenter, False)  # a bad --detector: usage error
             config = WorkConfig(
                 model=str(model) if model is not None else None, nocs_maps=nocs_maps,
                 intrinsics=spec, depth_scale=depth_scale, seed=seed, threads=threads,
                 max_window=max_window, ply=ply, ply_frame=ply_frame, overlay=overlay,
                 timings=timings, out_dir=str(out_dir) if out_dir is not None else None,
-                segmenter=str(segmenter) if segmenter is not None else None,
+                segmenter=str(segmenter) if segmenter is not None else None, detector=detector,
                 score_threshold=score_threshold, max_objects=max_objects, device=device,
                 refine=refine)
             tasks, total = _tasks(source, pattern, out_dir, console)

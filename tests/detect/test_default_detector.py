@@ -1,0 +1,97 @@
+"""The default detector of predict and batch: the geometric one, the named option, and the
+fallback to the bundled segmenter when the depth shows no table."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from spdpose.detect.choice import DEFAULT_DETECTOR, detector_choice
+from spdpose.detect.default import NO_PLANE_WARNING, GeometricWithFallback, open_detector
+from spdpose.errors import InputError
+
+from ..cli_runner import run_cli
+from .test_geometric import CAMERA, Cylinder, render
+
+
+def write(folder, name: str, depth: np.ndarray) -> tuple:
+    """A frame's colour and depth PNGs (no masks beside them) and its intrinsics file."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rgb = np.full(depth.shape + (3,), 90, np.uint8)
+    cv2.imwrite(str(folder / f"{name}_color.png"), rgb)
+    cv2.imwrite(str(folder / f"{name}_depth.png"), np.round(depth * 1000).astype(np.uint16))
+    (folder / "intrinsics.json").write_text(json.dumps(CAMERA.to_dict()))
+    return folder / f"{name}_color.png", folder / f"{name}_depth.png"
+
+
+def test_choice_rule():
+    assert detector_choice(None, None, False) == DEFAULT_DETECTOR == "geometric"
+    assert detector_choice(None, None, True) is None           # the frame's masks
+    assert detector_choice(None, "seg.onnx", False) is None    # --segmenter
+    assert detector_choice("segmenter", None, True) == "segmenter"
+    with pytest.raises(InputError):
+        detector_choice("maskrcnn", None, False)
+    with pytest.raises(InputError):
+        detector_choice("geometric", "seg.onnx", False)
+
+
+def test_fallback_when_no_plane():
+    depth, _ = render([], table=False, wall_z=0.5)
+    det = GeometricWithFallback()
+    rgb = np.full(depth.shape + (3,), 90, np.uint8)
+    det.detect(rgb, depth, intrinsics=CAMERA)
+    assert det.warnings == [NO_PLANE_WARNING]
+    assert det.info()["fallback"]["kind"] == "segmenter-rgbd"
+    table, _ = render([Cylinder(0.0, 0.0, 0.035, 0.12)])
+    det.detect(rgb, table, intrinsics=CAMERA)
+    assert det.warnings == [] and "fallback" not in det.info()
+
+
+def test_open_detector_names():
+    assert isinstance(open_detector("geometric"), GeometricWithFallback)
+    assert open_detector("segmenter").info()["kind"] == "segmenter-rgbd"
+    with pytest.raises(InputError):
+        open_detector("nope")
+
+
+def test_predict_defaults_to_geometric(tmp_path):
+    rgb, depth = write(tmp_path / "in", "0000", render([Cylinder(0.0, 0.0, 0.035, 0.12)])[0])
+    res = run_cli("predict", rgb, depth, "-o", "-", "-q")
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["inputs"]["segmenter"]["kind"] == "geometric"
+    assert not any("support plane" in w for w in doc["warnings"])
+
+
+def test_predict_warns_and_falls_back_without_a_table(tmp_path):
+    rgb, depth = write(tmp_path / "in", "0000", render([], table=False, wall_z=0.5)[0])
+    res = run_cli("predict", rgb, depth, "-o", "-", "-q")
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert NO_PLANE_WARNING in doc["warnings"]
+    assert doc["inputs"]["segmenter"]["fallback"]["kind"] == "segmenter-rgbd"
+
+
+def test_predict_named_segmenter(tmp_path):
+    rgb, depth = write(tmp_path / "in", "0000", render([Cylinder(0.0, 0.0, 0.035, 0.12)])[0])
+    res = run_cli("predict", rgb, depth, "--detector", "segmenter", "-o", "-", "-q")
+    assert res.exit_code == 0, res.stderr
+    assert json.loads(res.stdout)["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+
+
+def test_predict_unknown_detector_is_a_usage_error(tmp_path):
+    rgb, depth = write(tmp_path / "in", "0000", render([])[0])
+    res = run_cli("predict", rgb, depth, "--detector", "maskrcnn", "-o", "-", "-q")
+    assert res.exit_code == 2
+    assert "unknown detector" in res.stderr
+
+
+def test_batch_defaults_to_geometric(tmp_path):
+    write(tmp_path / "in", "0000", render([Cylinder(0.0, 0.0, 0.035, 0.12)])[0])
+    res = run_cli("batch", tmp_path / "in", "-o", tmp_path / "out", "-q", "--no-ply")
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads((tmp_path / "out" / "0000.json").read_text())
+    assert doc["inputs"]["segmenter"]["kind"] == "geometric"
