@@ -50,7 +50,7 @@ def test_bundled_segmenter_is_the_rgbd_one():
 def test_predict_with_no_model_flags_uses_both(tmp_path):
     out = tmp_path / "out"
     res = run_cli("predict", FRAME / "0007_color.png", FRAME / "0007_depth.png", "-o", out,
-                  "--no-timings")
+                  "--no-timings", "--detector", "segmenter")
     assert res.exit_code == 0, res.stderr
     assert "bundled segmenter" in res.stderr
     doc = json.loads((out / "0007.json").read_text())

@@ -403,8 +403,9 @@ class GeometricDetector:
 
     def info(self) -> dict:
         """Detector identity for result documents."""
-        return {"kind": KIND, "name": "geometric", "settings": asdict(self.settings),
-                "classifier": self.classifier.info()}
+        # Its only model file is the classifier's: that file's hash identifies the detector.
+        return {"kind": KIND, "name": "geometric", "sha256": self.classifier.sha256,
+                "settings": asdict(self.settings), "classifier": self.classifier.info()}
 
     def propose(self, depth_m: np.ndarray, intrinsics: Intrinsics
                 ) -> list[tuple[np.ndarray, Segment]]:

@@ -4,8 +4,10 @@ fallback to the bundled segmenter when the depth shows no table."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
+import jsonschema
 import numpy as np
 import pytest
 
@@ -15,6 +17,8 @@ from spdpose.errors import InputError
 
 from ..cli_runner import run_cli
 from .test_geometric import CAMERA, Cylinder, render
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def write(folder, name: str, depth: np.ndarray) -> tuple:
@@ -64,6 +68,8 @@ def test_predict_defaults_to_geometric(tmp_path):
     doc = json.loads(res.stdout)
     assert doc["inputs"]["segmenter"]["kind"] == "geometric"
     assert not any("support plane" in w for w in doc["warnings"])
+    schema = json.loads((ROOT / "spdpose/schema/frame.schema.json").read_text())
+    jsonschema.validate(doc, schema)
 
 
 def test_predict_warns_and_falls_back_without_a_table(tmp_path):
