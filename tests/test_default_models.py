@@ -102,7 +102,7 @@ def test_python_api_with_the_bundled_models_gives_what_predict_gives(tmp_path):
     assert len(loose) >= len(dets)
     result = Predictor(default_deformnet()).predict(frame, dets, seed=0)
     res = run_cli("predict", FRAME / "0007_color.png", FRAME / "0007_depth.png", "-o", "-",
-                  "--no-timings")
+                  "--no-timings", "--detector", "segmenter")
     assert res.exit_code == 0, res.stderr
     cli = json.loads(res.stdout)["objects"]
     assert [o.category for o in result.objects] == [o["category"] for o in cli]
@@ -128,7 +128,8 @@ def test_batch_detects_frames_without_masks_with_the_bundled_segmenter(tmp_path)
     shutil.copy(FRAME / "0007_color.png", folder / "rgb" / "0000.png")
     shutil.copy(FRAME / "0007_depth.png", folder / "depth" / "0000.png")
     shutil.copy(FRAME / "intrinsics.json", folder / "intrinsics.json")
-    res = run_cli("batch", folder, "-o", tmp_path / "out", "--no-ply", "--quiet")
+    res = run_cli("batch", folder, "-o", tmp_path / "out", "--no-ply", "--quiet",
+                  "--detector", "segmenter")
     assert res.exit_code == 0, res.stderr
     docs = [json.loads(x) for x in (tmp_path / "out" / "results.jsonl").read_text().splitlines()]
     assert len(docs) == 1 and docs[0]["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
