@@ -356,8 +356,9 @@ def same_object(a: Segment, b: Segment, *, gap_m: float = 0.04, growth_m: float 
     """Whether two segments are pieces of one object.
 
     - A container's inside and outside, cut apart at the rim's depth edge: they lie within
-      ``gap_m`` of each other, their footprints on the table share a centre (closer than half
-      the wider one's diameter), and together they are hardly wider (``growth_m``) than the
+      ``gap_m`` of each other, their footprints on the table overlap (centres closer than 0.9
+      of the wider one's diameter: the inside seen over the rim lies behind the outside seen
+      below it), and together they are hardly wider (``growth_m``) than the
       wider piece; two objects side by side or one behind the other make a wider footprint.
       Flat pieces (a laptop's lid, a board) are no container's.
     - A laptop's keyboard (low, wide, broken off by depth holes) and its lid (a tall flat
@@ -369,7 +370,7 @@ def same_object(a: Segment, b: Segment, *, gap_m: float = 0.04, growth_m: float 
             if e[0] >= 0.2 and flat(tall) and gap(low, tall) < keyboard_gap_m:
                 return True
     wider = max(a.diam, b.diam)
-    if np.linalg.norm(a.xy.mean(axis=0) - b.xy.mean(axis=0)) > 0.5 * wider:
+    if np.linalg.norm(a.xy.mean(axis=0) - b.xy.mean(axis=0)) > 0.9 * wider:
         return False
     if flat(a) or flat(b):
         return False
