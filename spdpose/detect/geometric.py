@@ -42,11 +42,9 @@ from spdpose.detect.segments import (
     Segment,
     candidate_pixels,
     clusters,
-    concave_creases,
     grid_clusters,
     join,
     merge_segments,
-    pixel_normals,
     pixel_points,
     plane_basis,
     segments_of,
@@ -114,7 +112,6 @@ class GeometricSettings:
     cluster_eps_m: float = 0.012
     clustering: str = "grid"
     edge_relative: float = 0.015
-    crease_cos: float = 1.0
     max_width_m: float = 0.55
     wide_wall_band_m: float = 0.04
     min_pixels: int = 4
@@ -167,13 +164,36 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
     return None
 
 
-def not_an_object(seg: Segment, s: GeometricSettings) -> str | None:
+def hidden_below(seg: Segment, geo: SceneGeometry, *, look_px: int = 4,
+                 nearer_m: float = 0.01) -> bool:
+    """Whether the segment's lower part is hidden: in most image columns, the pixels just
+    below its lowest pixel show something nearer to the camera, or something else standing on
+    the table (an object behind a bowl shows only its top).
+    """
+    ys, xs = np.divmod(seg.pixels, seg.shape[1])
+    order = np.lexsort((-ys, xs))  # per column, the lowest pixel first
+    first = np.r_[True, xs[order][1:] != xs[order][:-1]]
+    cols, bottoms = xs[order][first], ys[order][first]
+    z = geo.points[..., 2]
+    own = seg.mask
+    hidden = seen = 0
+    for x, y in zip(cols, bottoms, strict=True):
+        below = slice(y + 1, min(y + 1 + look_px, seg.shape[0]))
+        zb, cb, ob = z[below, x], geo.candidate[below, x], own[below, x]
+        if zb.size == 0 or not (zb > 0).any():
+            continue
+        seen += 1
+        hidden += bool(((zb > 0) & (zb < z[y, x] - nearer_m)).any() or (cb & ~ob).any())
+    return seen > 0 and hidden >= 0.5 * seen
+
+
+def not_an_object(seg: Segment, geo: SceneGeometry, s: GeometricSettings) -> str | None:
     """Why a joined segment is not an object standing on the table (None if it is)."""
     if len(seg.points) < s.min_points:
         return "too few points"
     if seg.top < s.min_top_m:
         return "flat on the table"
-    if seg.base > s.max_base_m:
+    if seg.base > s.max_base_m and not hidden_below(seg, geo):
         return "does not stand on the table"
     return not_a_piece(seg, s)
 
@@ -206,11 +226,8 @@ def cluster(points: np.ndarray, pixels: np.ndarray, s: GeometricSettings) -> np.
     """(H, W) int32 instance labels of the ``pixels`` (0: none), by ``s.clustering``."""
     if s.clustering == "dbscan":
         return clusters(points, pixels, eps_m=s.cluster_eps_m, stride=1)
-    creases = None
-    if s.crease_cos < 1.0:
-        creases = concave_creases(points, pixel_normals(points), min_cos=s.crease_cos)
     return grid_clusters(points[..., 2], pixels, relative=s.edge_relative,
-                         absolute_m=s.cluster_eps_m, creases=creases)
+                         absolute_m=s.cluster_eps_m)
 
 
 def split_wide(seg: Segment, geo: SceneGeometry, s: GeometricSettings,
@@ -331,7 +348,7 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
                     merged[j] = None
     kept = []
     for seg in (g for g in merged if g is not None):
-        why = not_an_object(seg, s)
+        why = not_an_object(seg, geo, s)
         if why:
             rejected.append((seg, why))
         else:

@@ -158,68 +158,19 @@ def clusters(points: np.ndarray, pixels: np.ndarray, *, eps_m: float, stride: in
     return np.where(pixels, spread, 0)
 
 
-def pixel_normals(points: np.ndarray) -> np.ndarray:
-    """Unit surface normals (H, W, 3) of a point grid from central differences, facing the
-    camera (0 at the border and where a neighbour has no depth).
-
-    Args:
-        points: (H, W, 3) float32, m (z = 0: no depth).
-    """
-    n = np.zeros_like(points)
-    dx = points[1:-1, 2:] - points[1:-1, :-2]
-    dy = points[2:, 1:-1] - points[:-2, 1:-1]
-    c = np.cross(dx, dy)
-    ok = ((points[1:-1, 2:, 2] > 0) & (points[1:-1, :-2, 2] > 0) & (points[2:, 1:-1, 2] > 0)
-          & (points[:-2, 1:-1, 2] > 0))
-    norm = np.linalg.norm(c, axis=-1)
-    ok &= norm > 0
-    c = np.where(ok[..., None], c / np.maximum(norm, 1e-12)[..., None], 0.0)
-    # Facing the camera: the normal points back along the viewing ray.
-    flip = (c * points[1:-1, 1:-1]).sum(-1) > 0
-    c[flip] = -c[flip]
-    n[1:-1, 1:-1] = c
-    return n
-
-
-def concave_creases(points: np.ndarray, normals: np.ndarray, *, step: int = 2,
-                    min_cos: float = 0.7) -> np.ndarray:
-    """Pixels on a concave crease, (H, W) bool: where two surfaces meet at an inward angle
-    (two objects touching, an object against a wall); convex edges (a box's) are not creases.
-
-    Pixels ``step`` apart are compared: their normals differ by more than ``acos(min_cos)``
-    and turn against the step, ``(n_j - n_i) . (p_j - p_i) < 0``.
-    """
-    out = np.zeros(points.shape[:2], bool)
-    for axis in (0, 1):
-        a = [slice(None), slice(None)]
-        b = [slice(None), slice(None)]
-        a[axis], b[axis] = slice(0, -step), slice(step, None)
-        ni, nj = normals[tuple(a)], normals[tuple(b)]
-        pi, pj = points[tuple(a)], points[tuple(b)]
-        both = (np.abs(ni).sum(-1) > 0) & (np.abs(nj).sum(-1) > 0)
-        crease = both & ((ni * nj).sum(-1) < min_cos) & (((nj - ni) * (pj - pi)).sum(-1) < 0)
-        out[tuple(a)] |= crease
-        out[tuple(b)] |= crease
-    return out
-
-
 def grid_clusters(depth_m: np.ndarray, pixels: np.ndarray, *, relative: float,
-                  absolute_m: float, grow: int = 0, creases: np.ndarray | None = None
-                  ) -> np.ndarray:
+                  absolute_m: float, grow: int = 0) -> np.ndarray:
     """Connected components of some pixels, cut where the depth jumps between neighbours
     (:func:`spdpose.detect.rgbd.depth_edges`); the edge pixels go back to the component beside
     them (``grow`` dilation steps). A fast stand-in for Euclidean clustering on the image grid.
 
     Args:
         depth_m: (H, W) float, metres; pixels: (H, W) bool.
-        creases: (H, W) bool pixels to cut at too (:func:`concave_creases`).
 
     Returns:
         (H, W) int32 labels, 0 for none.
     """
     cores = (pixels & ~depth_edges(np.where(pixels, depth_m, 0), relative, absolute_m))
-    if creases is not None:
-        cores &= ~creases
     _, lab = cv2.connectedComponents(cores.astype(np.uint8), connectivity=8)
     kernel = np.ones((3, 3), np.uint8)
     for _ in range(grow):
