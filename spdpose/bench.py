@@ -38,6 +38,7 @@ import onnxruntime
 
 from spdpose import models
 from spdpose.categories import SYMMETRIC
+from spdpose.detect.default import open_detector
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
 from spdpose.geometry.camera import preset
@@ -66,7 +67,9 @@ class BenchOptions:
             hold fewer.
         seed: seed of the synthetic scenes and of every prediction.
         threads: onnxruntime intra-op threads (0: all cores).
-        segmenter: segmenter ONNX file; None: the frames' ground-truth mask files.
+        segmenter: segmenter ONNX file, or ``"geometric"`` for the geometric detector (its
+            fallback included, :func:`spdpose.detect.default.open_detector`); None: the frames'
+            ground-truth mask files.
         frames_dir: a folder of NOCS-style frames (``NNNN_color.png``, ``_depth.png``,
             ``_mask.png``, ``_meta.txt``, ``intrinsics.json``) instead of synthetic ones.
         device: ``cpu`` or ``cuda`` (the DeformNet; a segmenter runs on the CPU).
@@ -79,7 +82,7 @@ class BenchOptions:
     objects: int | None = 4
     seed: int = 0
     threads: int = 0
-    segmenter: Path | None = None
+    segmenter: Path | str | None = None
     frames_dir: Path | None = None
     device: str = "cpu"
     warmup: int = 1
@@ -228,8 +231,9 @@ def frame_files(folder: Path) -> list:
     return out
 
 
-def _open_segmenter(path: Path, threads: int):
-
+def _open_segmenter(path: Path | str, threads: int):
+    if path == "geometric":
+        return open_detector("geometric", threads=threads)
     return open_segmenter(path, threads=threads)
 
 

@@ -66,8 +66,9 @@ def register(app: typer.Typer) -> None:
             None, "--model", "-m", help="DeformNet ONNX file (repeat to compare; the first is "
             "the reference of the answer differences). Default: the bundled model."),
         segmenter: str | None = typer.Option(
-            None, "--segmenter", help="Segmenter ONNX file, or 'none' for the frames' mask "
-            "files. Default: the bundled segmenter when installed, else the mask files."),
+            None, "--segmenter", help="Segmenter ONNX file, 'geometric' for the geometric "
+            "detector (predict's default), or 'none' for the frames' mask files. Default: the "
+            "bundled segmenter when installed, else the mask files."),
         frames: int = typer.Option(20, "--frames", "-n", help="Synthetic frames to time."),
         objects: int = typer.Option(
             4, "--objects", help="Objects placed in each synthetic frame (the paper's timing "
@@ -97,6 +98,8 @@ def register(app: typer.Typer) -> None:
                 seg = default_seg
             elif segmenter.lower() == "none":
                 seg = None
+            elif segmenter == "geometric":
+                seg = segmenter
             else:
                 seg = Path(segmenter)
                 if not seg.is_file():
