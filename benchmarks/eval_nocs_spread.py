@@ -25,7 +25,7 @@ from __future__ import annotations
 import heldout_checkpoint  # sibling module: run as python benchmarks/eval_nocs_spread.py
 import numpy as np
 
-#: Axis of the NOCS frame whose sign tells the sides of the category apart (reference-facts.md).
+#: Axis of the NOCS frame whose sign tells the sides of the category apart (docs/reference.md).
 FRONT_AXIS = {"camera": 2, "mug": 0, "laptop": 0}
 
 

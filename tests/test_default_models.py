@@ -140,20 +140,21 @@ def _torch_or_skip():
     return pytest.importorskip("torch", reason="the train extra (PyTorch) is not installed")
 
 
-def test_bundled_deformnet_is_the_committed_checkpoint():
-    """The bundled ONNX file computes what the committed training checkpoint computes in
-    PyTorch (an independent forward pass), so training can go on from that checkpoint."""
+def test_bundled_deformnet_loads_into_pytorch_for_training():
+    """The bundled ONNX file's weights, read back into the PyTorch network (what `spdpose train
+    --init-from` starts from), compute what the file computes, on inputs other than the probe's
+    (an independent forward pass)."""
     torch = _torch_or_skip()
-    from spdpose.train.export import random_inputs
+    from spdpose.train.export import deformnet_trace, random_inputs
+    from spdpose.train.init_from import file_metadata, load_onnx_weights
     from spdpose.train.network import DeformNet, DeformNetConfig
 
-    saved = torch.load(ROOT / "models/checkpoints/deformnet_lite.pt", weights_only=True)
     session = DeformNetSession(default_deformnet())
     assert session.nocs_in_graph  # the softmax and product below are onnxruntime's
-    meta = session._session.get_modelmeta().custom_metadata_map
-    assert json.loads(meta["spdpose.training"])["steps"] == saved["state"]["step"]
-    net = DeformNet(DeformNetConfig.from_dict(saved["config"]), select_rows=True)
-    net.load_state_dict(saved["model"])
+    meta = file_metadata(default_deformnet())
+    net = DeformNet(DeformNetConfig.from_dict(json.loads(meta["spdpose.network_config"])),
+                    select_rows=True)
+    load_onnx_weights(net, default_deformnet(), deformnet_trace(6, 1024, crop_size=96, n_pts=1024))
     net.eval()
     points, img, choose, cat_id, _ = random_inputs(3, 1024, 96, 1024, len(CATEGORIES), seed=5)
     prior = session.priors[cat_id]
@@ -166,16 +167,14 @@ def test_bundled_deformnet_is_the_committed_checkpoint():
     assert np.abs(out.nocs - nocs).max() < 1e-4
 
 
-def test_bundled_segmenter_is_the_committed_checkpoint():
+def test_bundled_segmenter_loads_into_pytorch_for_training():
     torch = _torch_or_skip()
-    from spdpose.train.segmenter import RgbdSegNet, segnet_config
+    from spdpose.train.init_from import load_onnx_weights
+    from spdpose.train.segmenter import RgbdSegNet, segmenter_trace
 
-    saved = torch.load(ROOT / "models/checkpoints/segmenter_lite.pt", weights_only=True)
     seg = open_segmenter(default_segmenter())
-    meta = seg._session.get_modelmeta().custom_metadata_map
-    assert json.loads(meta["spdpose.training"])["step"] == saved["state"]["step"]
-    net = RgbdSegNet(len(CATEGORIES), segnet_config(saved))
-    net.load_state_dict(saved["model"])
+    net = RgbdSegNet(len(CATEGORIES))
+    load_onnx_weights(net, default_segmenter(), segmenter_trace())
     net.eval()
     x = np.random.default_rng(0).normal(0, 1, (1, 5, 96, 128)).astype(np.float32)
     with torch.no_grad():
@@ -185,9 +184,9 @@ def test_bundled_segmenter_is_the_committed_checkpoint():
     assert np.abs(got[1] - bnd.numpy()).max() < 1e-4
 
 
-def test_bundled_classifier_is_the_committed_checkpoint(tmp_path):
-    """The bundled classifier computes what its committed checkpoint computes in PyTorch, on the
-    example frame's labelled instances, and gives each its labelled category.
+def test_bundled_classifier_loads_into_pytorch_for_training(tmp_path):
+    """The bundled classifier's weights in PyTorch compute what the file computes on the example
+    frame's labelled instances, and give each its labelled category.
     """
     torch = _torch_or_skip()
     from spdpose.detect.classifier import instance_inputs
@@ -195,14 +194,12 @@ def test_bundled_classifier_is_the_committed_checkpoint(tmp_path):
     from spdpose.io.intrinsics import load_intrinsics
     from spdpose.io.nocs_files import read_instance_mask
     from spdpose.pipeline.preprocess import mask_bbox
-    from spdpose.train.classifier import InstanceClassifierNet
+    from spdpose.train.classifier import InstanceClassifierNet, classifier_trace
+    from spdpose.train.init_from import load_onnx_weights
 
-    saved = torch.load(ROOT / "models/checkpoints/classifier_lite.pt", weights_only=True)
     clf = open_segmenter(default_segmenter()).classifier
-    meta = clf._session.get_modelmeta().custom_metadata_map
-    assert json.loads(meta["spdpose.training"])["step"] == saved["state"]["step"]
     net = InstanceClassifierNet(len(CATEGORIES))
-    net.load_state_dict(saved["model"])
+    load_onnx_weights(net, clf.path, classifier_trace(clf.spec))
     net.eval()
     # The example frame's masks: the generator makes the same frame again (README there).
     res = run_cli("synth", tmp_path, "--start", "7", "--frames", "1", "--seed", "2028", "-q")

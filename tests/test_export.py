@@ -189,7 +189,7 @@ def test_models_reports_the_official_compute(exported, tmp_path):
                   "-o", tmp_path / "all.onnx", "--all-rows")
     assert res.exit_code == 0, res.stderr
     full = inspect_model(tmp_path / "all.onnx")
-    assert full.gflop == pytest.approx(38.9, abs=0.05)  # reference-facts.md
+    assert full.gflop == pytest.approx(38.9, abs=0.05)  # docs/reference.md, "DeformNet layers"
     assert info.gflop == pytest.approx(full.gflop - saved - split, abs=1e-6)
     assert full.metadata["spdpose.select_rows"] == "0" and info.metadata["spdpose.select_rows"] == "1"
     assert full.metadata["spdpose.split_heads"] == "0" and info.metadata["spdpose.split_heads"] == "1"

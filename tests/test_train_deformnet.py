@@ -18,6 +18,7 @@ from spdpose.train.deformnet_train import (  # noqa: E402
     smooth_l1_corr,
     spd_losses,
 )
+from spdpose.train.export import random_inputs  # noqa: E402
 
 from .cli_runner import run_cli  # noqa: E402
 from .precision_check import assert_bf16_follows_fp32  # noqa: E402
@@ -318,3 +319,29 @@ def test_train_deformnet_refuses_a_floor_outside_0_to_1(tiny_scenes, tmp_path):
     assert res.exit_code == 2
     assert "--lr-floor: must be between 0 and 1, got 1.5" in res.stderr
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_init_from_starts_from_the_files_weights_and_refuses_a_resumed_run(tiny_scenes, tmp_path):
+    first = tmp_path / "first.onnx"
+    common = ("--priors", "models/priors/priors_synth.npy", "--batch", "2", "--train-points",
+              "128", "--cache", tmp_path / "c", "--lr", "0")
+    res = run_cli("train", "deformnet", tiny_scenes, "-o", first, "--steps", "1", *common)
+    assert res.exit_code == 0, res.stderr
+    # A new run from that file's weights, with a learning rate of 0: the same function again.
+    second = tmp_path / "second.onnx"
+    res = run_cli("train", "deformnet", tiny_scenes, "-o", second, "--steps", "1", *common,
+                  "--init-from", first)
+    assert res.exit_code == 0, res.stderr
+    assert f"weights from {first}" in res.stderr
+    saved = torch.load(tmp_path / "second.pt", weights_only=True)
+    assert saved["init_from"]["file"] == "first.onnx" and len(saved["init_from"]["sha256"]) == 64
+    a, b = DeformNetSession(first), DeformNetSession(second)
+    inputs = random_inputs(2, 1024, 96, 1024, 6, seed=3)[:4]
+    out_a, out_b = a.run(*inputs), b.run(*inputs)
+    assert np.abs(out_a.nocs - out_b.nocs).max() < 1e-4
+    assert np.abs(out_a.shape - out_b.shape).max() < 1e-4
+    # Continuing second.pt with --init-from is refused before any data is cut.
+    res = run_cli("train", "deformnet", tiny_scenes, "-o", second, "--steps", "2", *common,
+                  "--init-from", first)
+    assert res.exit_code == 2
+    assert "--init-from: starts a new run, but" in res.stderr and "1 steps on" in res.stderr

@@ -48,6 +48,23 @@ _PRECISION = typer.Option(
     "BENCHMARKS.md; elsewhere emulated and many times slower, with a warning).")
 _SEED = typer.Option(0, "--seed", help="Seed of initialisation and sampling.")
 _LOG = typer.Option(None, "--log", help="Append progress lines here.")
+_INIT_FROM = typer.Option(
+    None, "--init-from", help="Start a new run from the weights of this ONNX file (a bundled "
+    "model or an earlier export of the same network): fine-tuning without a .pt checkpoint.")
+
+
+def _check_init_from(init_from: Path | None, saved: dict | None, ckpt: Path) -> None:
+    """Refuse ``--init-from`` with a missing file or a checkpoint that a run already wrote,
+    before the training data is cut (after ``require_torch``: this reads the train package).
+    """
+    from spdpose.train.init_from import resumed_problem
+
+    if init_from is None:
+        return
+    if not init_from.is_file():
+        raise InputError(init_from, "--init-from file not found")
+    if saved is not None:
+        raise InputError("--init-from", resumed_problem(ckpt, int(saved["state"]["step"])))
 
 
 @contextlib.contextmanager
@@ -177,6 +194,7 @@ def register(app: typer.Typer) -> None:
         workers: int = typer.Option(2, "--workers", help="Processes cutting the instances."),
         seed: int = _SEED,
         log: Path | None = _LOG,
+        init_from: Path | None = _INIT_FROM,
     ) -> None:
         """The light DeformNet, trained with the paper's four losses on synthetic scenes.
 
@@ -192,6 +210,7 @@ def register(app: typer.Typer) -> None:
             from spdpose.train.checkpoint import stop_summary
             from spdpose.train.deformnet_data import build_instances
             from spdpose.train.deformnet_train import (
+                EXPORT_POINTS,
                 LITE_CONFIG,
                 LITE_CROP,
                 TrainSettings,
@@ -200,6 +219,8 @@ def register(app: typer.Typer) -> None:
                 training_facts,
             )
             from spdpose.train.export import export_network, load_priors
+            from spdpose.train.init_from import file_metadata
+            from spdpose.train.network import DeformNetConfig
 
             if steps < 1 or batch < 1 or train_points < 32:
                 raise InputError("--steps/--batch/--train-points", "must be positive "
@@ -213,7 +234,12 @@ def register(app: typer.Typer) -> None:
             # The network is the checkpoint's (a grown one: `spdpose train grow`), else the
             # light configuration.
             saved = _read_checkpoint(ckpt, "deformnet")
+            _check_init_from(init_from, saved, ckpt)
             cfg, grown_from = checkpoint_network(saved)
+            if init_from is not None and "spdpose.network_config" in file_metadata(init_from):
+                # a grown network's file names its configuration: train that network
+                cfg = DeformNetConfig.from_dict(
+                    json.loads(file_metadata(init_from)["spdpose.network_config"]))
             say = _stamped_log(console, log)
 
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
@@ -227,12 +253,12 @@ def register(app: typer.Typer) -> None:
                     instances, prior_arr, ckpt, settings=settings, cfg=cfg, threads=threads,
                     precision=precision,
                     max_seconds=None if max_minutes is None else max_minutes * 60.0, log=say,
-                    saved=saved, lr_floor=lr_floor)
+                    saved=saved, lr_floor=lr_floor, init_from=init_from)
             say(f"{stop_summary(asdict(state), 'samples')}; checkpoint {ckpt}")
             net.eval()
             report = export_network(
                 net, prior_arr, output, categories=list(CATEGORIES), crop_size=LITE_CROP,
-                n_pts=1024, name=output.stem,
+                n_pts=EXPORT_POINTS, name=output.stem,
                 description=f"light DeformNet trained by spdpose on synthetic scenes with priors "
                 f"{priors.name}",
                 extra_metadata={"spdpose.network_config": json.dumps(cfg.to_dict()),
@@ -344,6 +370,7 @@ def register(app: typer.Typer) -> None:
             0.0, "--class-balance", help="Weigh the category loss by each class's pixel "
             "frequency to this negative power (0: unweighted; 0.5: inverse square root)."),
         log: Path | None = _LOG,
+        init_from: Path | None = _INIT_FROM,
     ) -> None:
         """The light RGB-D segmenter, trained on synthetic scenes and exported to ONNX.
 
@@ -375,6 +402,7 @@ def register(app: typer.Typer) -> None:
             # The network is the checkpoint's (a widened one: `spdpose train grow`), else the
             # bundled widths.
             saved = _read_checkpoint(ckpt, "segmenter")
+            _check_init_from(init_from, saved, ckpt)
             cfg, grown_from = checkpoint_segnet(saved)
             say = _stamped_log(console, log)
 
@@ -390,7 +418,8 @@ def register(app: typer.Typer) -> None:
                 net, state = train_segmenter(
                     frames, ckpt, spec, settings=settings, cfg=cfg, threads=threads,
                     precision=precision, log=say,
-                    max_seconds=None if max_minutes is None else max_minutes * 60.0, saved=saved)
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0, saved=saved,
+                    init_from=init_from)
             say(stop_summary(state, "frames seen"))
             training = {**state, "frames": len(frames.rgb), "class_balance": class_balance,
                         "network": cfg.to_dict()}
@@ -423,6 +452,7 @@ def register(app: typer.Typer) -> None:
             None, "--attach-to", help="An RGB-D segmenter in the output's folder: name the "
             "classifier in its metadata, so that it classifies that segmenter's instances."),
         log: Path | None = _LOG,
+        init_from: Path | None = _INIT_FROM,
     ) -> None:
         """The light instance classifier, trained on synthetic scenes and exported to ONNX.
 
@@ -453,6 +483,7 @@ def register(app: typer.Typer) -> None:
                 check_attachable(attach_to, output)  # refused before training
             ckpt = checkpoint or output.with_suffix(".pt")
             saved = _read_checkpoint(ckpt, "classifier")
+            _check_init_from(init_from, saved, ckpt)
             say = _stamped_log(console, log)
             spec = ClassifierSpec()
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
@@ -465,7 +496,8 @@ def register(app: typer.Typer) -> None:
                 net, state = train_classifier(
                     instances, ckpt, spec, settings=settings, threads=threads,
                     precision=precision, log=say,
-                    max_seconds=None if max_minutes is None else max_minutes * 60.0, saved=saved)
+                    max_seconds=None if max_minutes is None else max_minutes * 60.0, saved=saved,
+                    init_from=init_from)
             say(stop_summary(state, "instances seen"))
             training = {**state, "instances": len(instances)}
             if valid is not None:

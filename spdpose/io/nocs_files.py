@@ -1,6 +1,6 @@
 """The NOCS dataset's per-frame files: instance masks, ``_meta.txt`` and NOCS coordinate maps.
 
-Conventions (reference-facts.md): a mask is read as a 3-channel image whose third channel in
+Conventions (docs/reference.md, "File formats"): a mask is read as a 3-channel image whose third channel in
 OpenCV order (red) holds the instance id, with 0 and 255 as background; a coordinate map stores
 NOCS coordinate + 0.5 as RGB/255 with z flipped (z = 1 - blue/255).
 """

@@ -1,8 +1,9 @@
 """Pre-processing of one detected instance for DeformNet, as in the SPD reference evaluation.
 
-The rules (reference-facts.md): a square crop window around the detection box, the valid pixels
-(mask and depth > 0) inside it, a fixed-size sample ``choose`` of them, their camera-frame points,
-the colour crop resized and normalised, and ``choose`` re-mapped into the resized crop.
+The rules (docs/reference.md, "Pre-processing"): a square crop window around the detection box,
+the valid pixels (mask and depth > 0) inside it, a fixed-size sample ``choose`` of them, their
+camera-frame points, the colour crop resized and normalised, and ``choose`` re-mapped into the
+resized crop.
 """
 
 from __future__ import annotations

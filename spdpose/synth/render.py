@@ -1,12 +1,12 @@
 """Ray-cast rendering on the CPU and simple shading.
 
-One ray per pixel centre, through ``((u - cx) / fx, (v - cy) / fy, 1)`` from the camera origin,
-so the hit distance is the depth z in metres and back-projection of the depth recovers the hit
-point exactly (reference-facts.md). Meshes go through Open3D's RaycastingScene (Embree), only for
-the pixels inside their projected boxes; the large planes (table, floor, wall) are intersected
-analytically (1/z is affine in the pixel coordinates) and textured through their homography.
-Shading: Lambert + Blinn-Phong (meshes) with one directional light and ambient light, no
-shadows.
+One ray per pixel centre, through ``((u - cx) / fx, (v - cy) / fy, 1)`` from the camera origin, so
+the hit distance is the depth z in metres and back-projection of the depth recovers the hit point
+exactly (docs/reference.md, "Canonical frame (NOCS)"). Meshes go through Open3D's RaycastingScene
+(Embree), only for the pixels inside their projected boxes; the large planes (table, floor, wall)
+are intersected analytically (1/z is affine in the pixel coordinates) and textured through their
+homography. Shading: Lambert + Blinn-Phong (meshes) with one directional light and ambient light,
+no shadows.
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 
 Every family draws its proportions from the random generator it is given, builds the model from
 closed primitives (surfaces of revolution, swept tubes, boxes) in arbitrary units, and maps it to
-NOCS (reference-facts.md): +y up, tight box diagonal 1, box-centred, symmetric categories about y,
-mug handle towards +x with the body's axis through the origin, laptop screen at -x with the hinge
-along z, camera lens along +z.
+NOCS (docs/reference.md, "Canonical frame (NOCS)"): +y up, tight box diagonal 1, box-centred,
+symmetric categories about y, mug handle towards +x with the body's axis through the origin,
+laptop screen at -x with the hinge along z, camera lens along +z.
 """
 
 from __future__ import annotations

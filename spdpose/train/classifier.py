@@ -32,6 +32,7 @@ from spdpose.detect.classifier import (
 from spdpose.pipeline.preprocess import normalise_crop, sample_choose
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import InstanceSet
+from spdpose.train.init_from import start_from_onnx
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
@@ -134,13 +135,16 @@ def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
 def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, *,
                      settings: ClassifierSettings, threads: int = 0, precision: str = "fp32",
                      max_seconds: float | None = None, save_every_s: float = 300.0,
-                     log=None, saved: dict | None = None) -> tuple[InstanceClassifierNet, dict]:
+                     log=None, saved: dict | None = None, init_from: Path | None = None
+                     ) -> tuple[InstanceClassifierNet, dict]:
     """Train (or resume) the classifier; returns the network and the run's state.
 
     ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
     ``saved`` is ``checkpoint`` as the caller loaded it already
     (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once. A resumed run
     trains with this call's ``settings`` and logs those that differ from the checkpoint's.
+    ``init_from``: an instance classifier ONNX file whose weights a new run starts from
+    (:mod:`spdpose.train.init_from`).
     """
     check_precision(precision)
     if threads:
@@ -151,6 +155,7 @@ def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, 
     ckpt = Checkpoint(checkpoint, net, opt, {"settings": asdict(settings), "spec": asdict(spec)},
                       saved=saved)
     log_settings_changes(log, ckpt.saved.get("settings", {}), asdict(settings), kept=False)
+    start_from_onnx(ckpt, init_from, classifier_trace(spec), log)
     state = ckpt.state
     net.train()
     running = [0.0, state["step"]]  # loss sum, step of the last log line
@@ -194,13 +199,26 @@ def export_classifier(net: InstanceClassifierNet, out: Path, spec: ClassifierSpe
             "scenes (refines the RGB-D segmenter's categories)"}
     if training is not None:
         meta["spdpose.training"] = json.dumps(training)
-    batch = {0: "batch"}
+    trace = classifier_trace(spec)
+    trace.pop("example")
     return max(export_verified(
         net, out,
         (rng.normal(0, 1, (2, 5, s, s)).astype(np.float32),
          rng.uniform(0, 2, (2, 3)).astype(np.float32)),
         (rng.normal(0, 1, (3, 5, s, s)).astype(np.float32),
          rng.uniform(0, 2, (3, 3)).astype(np.float32)),
-        input_names=list(INPUT_NAMES), output_names=[OUTPUT_NAME],
-        dynamic_axes={INPUT_NAMES[0]: batch, INPUT_NAMES[1]: batch, OUTPUT_NAME: batch},
-        metadata=meta))
+        **trace, metadata=meta))
+
+
+def classifier_trace(spec: ClassifierSpec) -> dict:
+    """The trace arguments of the classifier's export (:func:`export_classifier` and
+    :func:`spdpose.train.init_from.load_onnx_weights` use the same).
+    """
+    rng = np.random.default_rng(0)
+    s = spec.crop_size
+    batch = {0: "batch"}
+    return {"example": (rng.normal(0, 1, (2, 5, s, s)).astype(np.float32),
+                        rng.uniform(0, 2, (2, 3)).astype(np.float32)),
+            "input_names": list(INPUT_NAMES), "output_names": [OUTPUT_NAME],
+            "dynamic_axes": {INPUT_NAMES[0]: batch, INPUT_NAMES[1]: batch, OUTPUT_NAME: batch},
+            "opset": 17}

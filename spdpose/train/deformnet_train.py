@@ -21,6 +21,8 @@ from torch.nn import functional as F  # noqa: N812 - the usual alias
 from spdpose.pipeline.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import InstanceSet
+from spdpose.train.export import deformnet_trace
+from spdpose.train.init_from import start_from_onnx
 from spdpose.train.network import DeformNet, DeformNetConfig
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
@@ -38,6 +40,8 @@ LITE_CONFIG = DeformNetConfig(
     psp_out=32, color=32, geometry=(32, 32, 32), inst_global=(64, 256), cat_local=(32, 32, 32),
     cat_global=(64, 256), head=(256, 128))
 LITE_CROP = 96
+#: Observed points per instance of the light DeformNet's exported file.
+EXPORT_POINTS = 1024
 
 
 @dataclass
@@ -203,6 +207,7 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
                     crop_size: int = LITE_CROP, threads: int = 0, precision: str = "fp32",
                     save_every_s: float = 300.0, max_seconds: float | None = None, log=None,
                     saved: dict | None = None, lr_floor: float | None = None,
+                    init_from: Path | None = None,
                     ) -> tuple[DeformNet, TrainState, TrainSettings]:
     """Train (or resume) until ``settings.steps`` or ``max_seconds`` of this call.
 
@@ -221,6 +226,8 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
         lr_floor: the end of the cosine as a fraction of the peak, from this call on (a
             resumed run's last stretch can anneal lower than its checkpoint's floor); saved in
             the checkpoint. None: ``settings.lr_floor``, or the checkpoint's when resuming.
+        init_from: a DeformNet ONNX file of this configuration whose weights a new run starts
+            from (:mod:`spdpose.train.init_from`).
 
     Returns:
         The network, where the run stands, and the settings it ran with.
@@ -257,6 +264,8 @@ def train_deformnet(data: InstanceSet, priors: np.ndarray, checkpoint: Path, *,
     ckpt.extra["settings"] = asdict(settings)
     if "grown_from" in ckpt.saved:  # spdpose.train.grow: kept in every later save
         ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
+    start_from_onnx(ckpt, init_from, deformnet_trace(cfg.n_cat, cfg.nv_prior, crop_size=crop_size,
+                                                     n_pts=EXPORT_POINTS), log)
     priors = np.ascontiguousarray(priors, np.float32)
     net.train()
     state = ckpt.state

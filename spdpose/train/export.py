@@ -137,6 +137,17 @@ def random_inputs(batch: int, n_pts: int, crop: int, nv: int, n_cat: int, seed: 
     return points, img, choose, cat_id, prior
 
 
+def deformnet_trace(n_cat: int, nv: int, *, crop_size: int, n_pts: int, opset: int = 17
+                    ) -> dict:
+    """The trace arguments of a DeformNet export (:func:`export_network` and
+    :func:`spdpose.train.init_from.load_onnx_weights` use the same).
+    """
+    return {"example": random_inputs(2, n_pts, crop_size, nv, n_cat),
+            "input_names": list(INPUT_NAMES), "output_names": list(OUTPUT_NAMES),
+            "dynamic_axes": {k: {0: "B"} for k in (*INPUT_NAMES, *OUTPUT_NAMES)},
+            "opset": opset}
+
+
 def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list[str],
                    crop_size: int = 192, n_pts: int = 1024, name: str = "deformnet",
                    description: str = "", opset: int = 17,
@@ -167,12 +178,11 @@ def export_network(net, priors: np.ndarray, out: str | Path, *, categories: list
             net.select_rows = selected
 
     # Verified on fresh inputs with a batch size other than the export's (dynamic batch).
+    trace = deformnet_trace(len(categories), nv, crop_size=crop_size, n_pts=n_pts, opset=opset)
     diff_a, diff_d = export_verified(
-        net, out, random_inputs(2, n_pts, crop_size, nv, len(categories)),
-        random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1),
-        input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-        dynamic_axes={k: {0: "B"} for k in (*INPUT_NAMES, *OUTPUT_NAMES)}, metadata=meta,
-        opset=opset, atol=VERIFY_ATOL, reference=literal)
+        net, out, trace.pop("example"),
+        random_inputs(3, n_pts, crop_size, nv, len(categories), seed=1), **trace,
+        metadata=meta, atol=VERIFY_ATOL, reference=literal)
     n_params = sum(int(p.numel()) for p in net.parameters())
     return ExportReport(out, diff_a, diff_d, n_params)
 

@@ -1,7 +1,7 @@
 """DeformNet in PyTorch with the official module names and shapes, and width parameters.
 
 With the default :class:`DeformNetConfig`, ``DeformNet(cfg).state_dict()`` has exactly the keys
-and shapes of the authors' released checkpoints (reference-facts.md), so those load with
+and shapes of the authors' released checkpoints (docs/reference.md, "DeformNet layers"), so those load with
 ``strict=True``. Smaller configurations build the project's lighter models from the same code.
 """
 

@@ -4,6 +4,7 @@ replaces the output (the DeformNet's, the segmenter's and the instance classifie
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 import warnings
@@ -11,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 import torch
 
@@ -31,6 +33,25 @@ def verify_limit(reference: np.ndarray, atol: float, rtol: float = VERIFY_RTOL) 
     return atol + rtol * (float(np.abs(reference).max()) if reference.size else 0.0)
 
 
+def trace_to_onnx(net: torch.nn.Module, example: tuple[np.ndarray, ...], *,
+                  input_names: list[str], output_names: list[str], dynamic_axes: dict,
+                  opset: int = 17) -> onnx.ModelProto:
+    """The ONNX graph of ``net`` (eval mode) traced on ``example``, unverified and unsaved
+    (:func:`export_verified` writes and checks it; :mod:`spdpose.train.init_from` reads the
+    weights of a file back through it).
+    """
+    net = net.eval()
+    buffer = io.BytesIO()
+    with torch.no_grad(), warnings.catch_warnings():
+        # The TorchScript exporter warns about its own deprecation and about indexing
+        # patterns it handles correctly; the verification of an export is the real check.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(net, tuple(torch.from_numpy(a) for a in example), buffer,
+                          input_names=input_names, output_names=output_names,
+                          dynamic_axes=dynamic_axes, opset_version=opset, dynamo=False)
+    return onnx.load_from_string(buffer.getvalue())
+
+
 def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, ...],
                     check: tuple[np.ndarray, ...], *, input_names: list[str],
                     output_names: list[str], dynamic_axes: dict, metadata: dict[str, str],
@@ -49,22 +70,14 @@ def export_verified(net: torch.nn.Module, out: Path, example: tuple[np.ndarray, 
         InputError: an output differs by more than :func:`verify_limit` allows (nothing is
             written).
     """
-    import onnx
-
     net = net.eval()
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part",
                                     dir=out.parent if out.parent.exists() else None)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        with torch.no_grad(), warnings.catch_warnings():
-            # The TorchScript exporter warns about its own deprecation and about indexing
-            # patterns it handles correctly; the verification below is the real check.
-            warnings.simplefilter("ignore")
-            torch.onnx.export(net, tuple(torch.from_numpy(a) for a in example), str(tmp),
-                              input_names=input_names, output_names=output_names,
-                              dynamic_axes=dynamic_axes, opset_version=opset, dynamo=False)
-        model = onnx.load(str(tmp))
+        model = trace_to_onnx(net, example, input_names=input_names, output_names=output_names,
+                              dynamic_axes=dynamic_axes, opset=opset)
         del model.metadata_props[:]
         for k, v in metadata.items():
             model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))

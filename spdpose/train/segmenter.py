@@ -35,6 +35,7 @@ from spdpose.io.images import read_depth, read_rgb
 from spdpose.io.nocs_files import read_instance_mask
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
 from spdpose.train.deformnet_data import map_frames, open_cache, save_cache, scene_stems
+from spdpose.train.init_from import start_from_onnx
 from spdpose.train.onnx_export import export_verified
 from spdpose.train.precision import autocast, channels_last, check_precision, image_layout
 
@@ -310,8 +311,8 @@ def segmenter_losses(net: RgbdSegNet, batch: tuple[torch.Tensor, ...], settings:
 def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                     settings: SegSettings, cfg: SegNetConfig = SEG_CONFIG, threads: int = 0,
                     precision: str = "fp32", max_seconds: float | None = None,
-                    save_every_s: float = 300.0, log=None, saved: dict | None = None
-                    ) -> tuple[RgbdSegNet, dict]:
+                    save_every_s: float = 300.0, log=None, saved: dict | None = None,
+                    init_from: Path | None = None) -> tuple[RgbdSegNet, dict]:
     """Train (or resume) the segmenter; returns the network and the run's state.
 
     ``precision`` is ``fp32`` or ``bf16`` (:mod:`spdpose.train.precision`), for this call.
@@ -320,7 +321,8 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
     ``saved`` is ``checkpoint`` as the caller loaded it already
     (:func:`spdpose.train.checkpoint.read_checkpoint`), so that it is read once. A resumed run
     trains with this call's ``settings`` (a stop may change them, e.g. ``class_balance``), and
-    logs those that differ from the checkpoint's.
+    logs those that differ from the checkpoint's. ``init_from``: a segmenter ONNX file of this
+    configuration whose weights a new run starts from (:mod:`spdpose.train.init_from`).
 
     Raises:
         ValueError: the checkpoint holds a network of another configuration.
@@ -341,6 +343,7 @@ def train_segmenter(frames: SegFrames, checkpoint: Path, spec: RgbdInputSpec, *,
                       saved=saved)
     if "grown_from" in ckpt.saved:
         ckpt.extra["grown_from"] = ckpt.saved["grown_from"]
+    start_from_onnx(ckpt, init_from, segmenter_trace(), log)
     log_settings_changes(log, ckpt.saved.get("settings", {}), asdict(settings), kept=False)
     state = ckpt.state
     weight = None
@@ -393,9 +396,20 @@ def export_segmenter(net: RgbdSegNet, out: Path, spec: RgbdInputSpec, *, name: s
             "scenes"}
     if training is not None:
         meta["spdpose.training"] = json.dumps(training)
-    hw = {2: "h", 3: "w"}
+    trace = segmenter_trace()
     return max(export_verified(
-        net, out, (np.random.default_rng(0).normal(0, 1, (1, 5, 240, 320)).astype(np.float32),),
+        net, out, trace.pop("example"),
         (np.random.default_rng(1).normal(0, 1, (1, 5, 192, 256)).astype(np.float32),),
-        input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES),
-        dynamic_axes={INPUT_NAME: hw, OUTPUT_NAMES[0]: hw, OUTPUT_NAMES[1]: hw}, metadata=meta))
+        **trace, metadata=meta))
+
+
+def segmenter_trace() -> dict:
+    """The trace arguments of the segmenter's export (:func:`export_segmenter` and
+    :func:`spdpose.train.init_from.load_onnx_weights` use the same).
+    """
+    hw = {2: "h", 3: "w"}
+    return {"example": (np.random.default_rng(0).normal(0, 1, (1, 5, 240, 320))
+                        .astype(np.float32),),
+            "input_names": [INPUT_NAME], "output_names": list(OUTPUT_NAMES),
+            "dynamic_axes": {INPUT_NAME: hw, OUTPUT_NAMES[0]: hw, OUTPUT_NAMES[1]: hw},
+            "opset": 17}
