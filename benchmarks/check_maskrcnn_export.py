@@ -2,7 +2,7 @@
 
 CI does not run this command: torchvision needs the torch it was built for (torch 2.14.1 with
 torchvision 0.29.1 on x86_64, a CUDA build of about 5.5 GB; PyPI has no CPU build of torchvision
-for the suite's torch 2.13.0), so its tests (``tests/test_maskrcnn.py``) skip there. This script
+for the suite's torch 2.13.0), so its tests (``tests/train/test_maskrcnn.py``) skip there. This script
 does what they do, with timings, for a user who has that environment:
 
     python -m venv mrcnn-env && mrcnn-env/bin/pip install -e '.[maskrcnn]'
@@ -19,7 +19,7 @@ does what they do, with timings, for a user who has that environment:
 It prints each check and the times (export, median detection in torchvision and onnxruntime)
 and exits 1 when a check fails. The unit tests run in the same environment too:
 ``mrcnn-env/bin/pip install pytest hypothesis && mrcnn-env/bin/python -m pytest
-tests/test_maskrcnn.py``.
+tests/train/test_maskrcnn.py``.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from spdpose.categories import SYMMETRIC
 from spdpose.geometry.rotations import axis_angle_deg, rotation_angle_deg
 from spdpose.io.results import frame_schema
 
-from .cli_runner import run_cli
+from ..cli_runner import run_cli
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from spdpose.detect.onnx_segmenter import OnnxSegmenter  # noqa: E402
 from spdpose.io.images import read_rgb  # noqa: E402
 from spdpose.io.results import frame_schema  # noqa: E402
 
-from .cli_runner import run_cli  # noqa: E402
+from ..cli_runner import run_cli  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,9 @@ from spdpose.models import bundled_models, default_deformnet, default_segmenter
 from spdpose.models.info import inspect_model
 from spdpose.pipeline.deformnet import DeformNetSession
 
-from .cli_runner import run_cli
+from ..cli_runner import run_cli
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FRAME = ROOT / "examples" / "frame"
 
 

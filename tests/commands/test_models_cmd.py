@@ -5,7 +5,7 @@ import pytest
 from spdpose.errors import InputError
 from spdpose.models.info import inspect_model
 
-from .cli_runner import run_cli
+from ..cli_runner import run_cli
 
 
 def test_tiny_model_facts(tiny_model):

@@ -14,7 +14,7 @@ from spdpose.train.deformnet_train import LITE_CONFIG  # noqa: E402
 from spdpose.train.grow import grow_checkpoint, grow_state, grown_config  # noqa: E402
 from spdpose.train.network import DeformNet, DeformNetConfig  # noqa: E402
 
-from .cli_runner import run_cli  # noqa: E402
+from ..cli_runner import run_cli  # noqa: E402
 
 GROWN = dict(stem=32, widths=(32, 64, 128, 128), blocks=(2, 2, 2, 2))
 

@@ -5,7 +5,7 @@ import pytest
 from spdpose.errors import InputError
 from spdpose.io.images import decode_camera25_depth, read_depth, read_rgb
 
-from .conftest import shared_data
+from ..conftest import shared_data
 
 
 def test_uint16_depth_mm_and_other_scales(tmp_path):

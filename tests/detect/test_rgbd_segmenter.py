@@ -12,9 +12,9 @@ from spdpose.detect.registry import open_segmenter
 from spdpose.detect.rgbd import RgbdInputSpec, depth_edges, encode_input, instances_from_logits, resize_frame
 from spdpose.errors import InputError
 
-from .cli_runner import run_cli
-from .precision_check import assert_bf16_follows_fp32
-from .scenes import copy_with_blank_depth
+from ..cli_runner import run_cli
+from ..precision_check import assert_bf16_follows_fp32
+from ..scenes import copy_with_blank_depth
 
 
 @pytest.fixture(scope="module")

@@ -122,7 +122,7 @@ def test_bf16_is_called_emulated_exactly_where_the_cpu_lacks_amx_and_avx512_bf16
     assert precision_label("fp32") == "fp32"
     assert ("emulated" in precision_label("bf16")) is (not native)
     # and the trainers' log line says so
-    from .cli_runner import run_cli
+    from ..cli_runner import run_cli
 
     shapes = tmp_path / "shapes"
     assert run_cli("synth", "shapes", shapes, "--per-category", "2", "--seed", "0").exit_code == 0

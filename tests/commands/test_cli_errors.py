@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from .cli_runner import run_cli
-from .onnx_models import build_tiny_deformnet
+from ..cli_runner import run_cli
+from ..onnx_models import build_tiny_deformnet
 
 
 @pytest.fixture()

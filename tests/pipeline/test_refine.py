@@ -31,7 +31,7 @@ from tests.cli_runner import run_cli
 from tests.conftest import shared_data
 from tests.scenes import Box, render, rotation_xyz
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FRAME = ROOT / "examples" / "frame"
 INTR = preset("real275")
 EXTENT = np.array([0.5, 0.3, 0.8]) / np.linalg.norm([0.5, 0.3, 0.8])  # NOCS box, diagonal 1

@@ -20,9 +20,9 @@ from spdpose.train.deformnet_train import (  # noqa: E402
 )
 from spdpose.train.export import random_inputs  # noqa: E402
 
-from .cli_runner import run_cli  # noqa: E402
-from .precision_check import assert_bf16_follows_fp32  # noqa: E402
-from .scenes import copy_with_blank_depth  # noqa: E402
+from ..cli_runner import run_cli  # noqa: E402
+from ..precision_check import assert_bf16_follows_fp32  # noqa: E402
+from ..scenes import copy_with_blank_depth  # noqa: E402
 
 
 def rotation_about(axis: str, deg: float) -> np.ndarray:

@@ -7,8 +7,8 @@ from spdpose.errors import InputError
 from spdpose.geometry.camera import PRESETS, Intrinsics, backproject, preset, project
 from spdpose.io.intrinsics import find_intrinsics_beside, load_intrinsics
 
-from .cli_runner import run_cli
-from .conftest import shared_data
+from ..cli_runner import run_cli
+from ..conftest import shared_data
 
 
 def test_presets_match_the_datasets():

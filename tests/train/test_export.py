@@ -16,8 +16,8 @@ from spdpose.pipeline.predictor import load_frame  # noqa: E402
 from spdpose.pipeline.preprocess import prepare_instance  # noqa: E402
 from spdpose.train.network import DeformNet, DeformNetConfig  # noqa: E402
 
-from .cli_runner import run_cli  # noqa: E402
-from .conftest import SHARED_DATA  # noqa: E402
+from ..cli_runner import run_cli  # noqa: E402
+from ..conftest import SHARED_DATA  # noqa: E402
 
 
 def test_official_layout_keys_and_shapes():

@@ -16,8 +16,8 @@ from spdpose.pipeline.deformnet import DeformNetSession
 from spdpose.pipeline.predictor import Predictor, load_frame
 from spdpose.pipeline.preprocess import prepare_instance
 
-from .cli_runner import run_cli
-from .onnx_models import build_tiny_deformnet, tiny_forward_numpy, tiny_priors
+from ..cli_runner import run_cli
+from ..onnx_models import build_tiny_deformnet, tiny_forward_numpy, tiny_priors
 
 
 def test_session_reads_the_contract(tiny_model):

@@ -10,7 +10,7 @@ from onnx import TensorProto, helper
 from spdpose.pipeline.deformnet import APPENDED_OUTPUTS, DeformNetSession, append_nocs_outputs
 from spdpose.runtime.onnx_session import open_model
 
-from .onnx_models import build_tiny_deformnet
+from ..onnx_models import build_tiny_deformnet
 
 
 def _softmax_product(logits: np.ndarray, shape: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ from spdpose.train.grow_segmenter import (  # noqa: E402
 )
 from spdpose.train.segmenter import SEG_CONFIG, RgbdSegNet, SegNetConfig  # noqa: E402
 
-from .cli_runner import run_cli  # noqa: E402
+from ..cli_runner import run_cli  # noqa: E402
 
 WIDER = SegNetConfig(widths=(32, 48, 96, 128), decoder=24)
 

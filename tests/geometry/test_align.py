@@ -4,7 +4,7 @@ import pytest
 from spdpose.geometry.align import _count_rows, _Scorer, ransac_umeyama, umeyama, umeyama_batch
 from spdpose.geometry.rotations import rotation_angle_deg
 
-from .scenes import rotation_xyz
+from ..scenes import rotation_xyz
 
 
 def _known(rng, n=1024):

@@ -23,8 +23,8 @@ from spdpose.io.images import read_depth, read_rgb
 from spdpose.io.nocs_files import read_instance_mask
 from spdpose.pipeline.preprocess import crop_window, mask_bbox, sample_choose, valid_indices
 
-from .cli_runner import run_cli
-from .precision_check import assert_bf16_follows_fp32
+from ..cli_runner import run_cli
+from ..precision_check import assert_bf16_follows_fp32
 
 
 def test_evenly_spaced_sampling_spreads_and_wraps():

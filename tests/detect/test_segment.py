@@ -12,8 +12,8 @@ from spdpose.errors import InputError
 from spdpose.io.nocs_files import read_instance_mask
 from spdpose.pipeline.preprocess import mask_bbox
 
-from .cli_runner import run_cli
-from .conftest import shared_data
+from ..cli_runner import run_cli
+from ..conftest import shared_data
 
 
 def test_rle_round_trip_and_hand_example():

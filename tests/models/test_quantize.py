@@ -12,8 +12,8 @@ from spdpose.errors import InputError
 from spdpose.models.quantize import quantize_deformnet
 from spdpose.pipeline.deformnet import DeformNetSession
 
-from .cli_runner import run_cli
-from .onnx_models import build_tiny_deformnet
+from ..cli_runner import run_cli
+from ..onnx_models import build_tiny_deformnet
 
 
 @pytest.fixture(scope="module")

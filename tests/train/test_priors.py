@@ -10,8 +10,8 @@ torch = pytest.importorskip("torch")
 
 from spdpose.train.chamfer import chamfer_numpy, chamfer_torch  # noqa: E402
 
-from .cli_runner import run_cli  # noqa: E402
-from .precision_check import assert_bf16_follows_fp32  # noqa: E402
+from ..cli_runner import run_cli  # noqa: E402
+from ..precision_check import assert_bf16_follows_fp32  # noqa: E402
 
 
 def test_chamfer_hand_computed():
