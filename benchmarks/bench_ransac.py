@@ -110,8 +110,9 @@ def model_correspondences(frames: int) -> list[list[tuple[np.ndarray, np.ndarray
     """The (NOCS, camera points) sets that ``spdpose batch`` with the bundled models fits,
     grouped by frame."""
     import spdpose.pipeline.predictor as pipeline
-    from spdpose.bench import default_model_paths, synth_frames
+    from spdpose.bench import default_model_paths
     from spdpose.cli import build_app
+    from spdpose.synth.generate import synth_frames
 
     model, segmenter = default_model_paths()
     groups = []

@@ -40,16 +40,14 @@ from spdpose import models
 from spdpose.categories import SYMMETRIC
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
-from spdpose.geometry.camera import preset
 from spdpose.geometry.rotations import axis_angle_deg, rotation_angle_deg
 from spdpose.io.intrinsics import load_intrinsics
 from spdpose.io.outputs import OutputOptions, write_files_atomically
 from spdpose.models.info import inspect_model
-from spdpose.pipeline.jobs import FrameFiles, predict_files
+from spdpose.pipeline.jobs import frame_files, predict_files
 from spdpose.pipeline.predictor import Predictor
 from spdpose.runtime.onnx_session import providers_for
-from spdpose.synth.generate import GeneratorConfig, generate_scenes
-from spdpose.synth.scene import SceneConfig
+from spdpose.synth.generate import synth_frames
 
 BENCH_SCHEMA = "spdpose.bench/1"
 STAGES = ("decode", "detect", "preprocess", "network", "fit", "refine", "write", "frame")
@@ -203,29 +201,6 @@ def spread(values: list[float]) -> dict:
             "n": int(arr.size)}
 
 
-def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = None) -> None:
-    """Write ``frames`` synthetic NOCS-layout frames (camera25 intrinsics, 640x480, sensor
-    noise) into ``folder``, with ``objects`` labelled objects each (None: 1 to 6 at random).
-    """
-    scene = SceneConfig() if objects is None else SceneConfig(min_objects=int(objects),
-                                                             max_objects=int(objects))
-    generate_scenes(folder, GeneratorConfig(intrinsics=preset("camera25"), seed=seed,
-                                            scene=scene), frames=frames)
-
-
-def frame_files(folder: Path) -> list:
-    """The NOCS-style frames of a folder (colour, depth, mask and meta files), sorted."""
-    out = []
-    for rgb in sorted(Path(folder).glob("*_color.png")):
-        stem = rgb.name[: -len("_color.png")]
-        depth = rgb.with_name(f"{stem}_depth.png")
-        mask, meta = rgb.with_name(f"{stem}_mask.png"), rgb.with_name(f"{stem}_meta.txt")
-        if depth.is_file():
-            out.append(FrameFiles(rgb, depth, mask if mask.is_file() else None,
-                                  meta if meta.is_file() else None))
-    if not out:
-        raise InputError(folder, "no NNNN_color.png + NNNN_depth.png frames in this folder")
-    return out
 
 
 def _open_segmenter(path: Path, threads: int):

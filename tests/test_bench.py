@@ -10,6 +10,7 @@ import pytest
 
 import spdpose.bench as bench
 from spdpose.bench import STAGES, RssSampler, spread
+from spdpose.synth.generate import synth_frames
 
 from .cli_runner import run_cli
 
@@ -120,7 +121,7 @@ def test_device_cuda_that_falls_back_to_the_cpu_is_an_error(tiny_model, monkeypa
 
 
 def test_bench_places_the_requested_number_of_objects(tmp_path):
-    bench.synth_frames(tmp_path, 2, 3, objects=4)
+    synth_frames(tmp_path, 2, 3, objects=4)
     counts = [len(f.read_text().split("\n")) - 1 for f in sorted(tmp_path.glob("*_meta.txt"))]
     assert len(counts) == 2 and all(3 <= c <= 4 for c in counts) and 4 in counts
 

@@ -23,15 +23,16 @@ import onnxruntime as ort
 from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
-from spdpose.bench import frame_files, synth_frames
 from spdpose.detect.detection import detections_from_files
 from spdpose.errors import InputError
 from spdpose.io.intrinsics import load_intrinsics
 from spdpose.io.outputs import umask_mode
 from spdpose.models.info import load_onnx
 from spdpose.pipeline.deformnet import INPUT_NAMES, KIND, OUTPUT_NAMES, DeformNetSession
+from spdpose.pipeline.jobs import frame_files
 from spdpose.pipeline.predictor import load_frame
 from spdpose.pipeline.preprocess import prepare_instance
+from spdpose.synth.generate import synth_frames
 
 #: Default calibration: frames and seed of the synthetic scenes.
 CALIBRATION_FRAMES = 16

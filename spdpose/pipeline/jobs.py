@@ -137,3 +137,18 @@ def _predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsi
     result.timings_ms = stages if timings else None
     rendered = render_outputs(result, options or OutputOptions(), frame.rgb, frame.intrinsics)
     return result, rendered
+
+
+def frame_files(folder: Path) -> list:
+    """The NOCS-style frames of a folder (colour, depth, mask and meta files), sorted."""
+    out = []
+    for rgb in sorted(Path(folder).glob("*_color.png")):
+        stem = rgb.name[: -len("_color.png")]
+        depth = rgb.with_name(f"{stem}_depth.png")
+        mask, meta = rgb.with_name(f"{stem}_mask.png"), rgb.with_name(f"{stem}_meta.txt")
+        if depth.is_file():
+            out.append(FrameFiles(rgb, depth, mask if mask.is_file() else None,
+                                  meta if meta.is_file() else None))
+    if not out:
+        raise InputError(folder, "no NNNN_color.png + NNNN_depth.png frames in this folder")
+    return out

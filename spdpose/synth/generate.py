@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from spdpose.categories import CATEGORIES, class_id
-from spdpose.geometry.camera import Intrinsics
+from spdpose.geometry.camera import Intrinsics, preset
 from spdpose.io.nocs_files import MetaEntry, encode_nocs_map
 from spdpose.synth.mesh import sample_surface
 from spdpose.synth.render import Renderer
@@ -310,3 +310,13 @@ def generate_scenes(out: Path, config: GeneratorConfig, frames: int, start: int 
         for c in s.categories:
             counts[c] += 1
     return RunSummary(len(summaries), counts, time.perf_counter() - t0, max(1, workers))
+
+
+def synth_frames(folder: Path, frames: int, seed: int, objects: int | None = None) -> None:
+    """Write ``frames`` synthetic NOCS-layout frames (camera25 intrinsics, 640x480, sensor
+    noise) into ``folder``, with ``objects`` labelled objects each (None: 1 to 6 at random).
+    """
+    scene = SceneConfig() if objects is None else SceneConfig(min_objects=int(objects),
+                                                             max_objects=int(objects))
+    generate_scenes(folder, GeneratorConfig(intrinsics=preset("camera25"), seed=seed,
+                                            scene=scene), frames=frames)
