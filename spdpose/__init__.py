@@ -2,7 +2,7 @@
 
 The Python API (imported on first use, so ``import spdpose`` stays cheap)::
 
-    from spdpose import Predictor, load_frame, detections_from_files, preset
+    from spdpose import Predictor, load_frame, detections_from_files, open_segmenter, preset
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ _LAZY = {
     "Detection": "spdpose.detect.detection",
     "detections_from_files": "spdpose.detect.detection",
     "OnnxSegmenter": "spdpose.detect.onnx_segmenter",
+    "open_segmenter": "spdpose.detect.registry",
     "load_detections": "spdpose.detect.files",
     "Intrinsics": "spdpose.geometry.camera",
     "preset": "spdpose.geometry.camera",
