@@ -14,15 +14,8 @@ on:
 
 ``--outcomes`` (RGB-D segmenters only) says instead what became of each ground-truth instance,
 per category, at the network's resolution and at the file's default threshold (or the single
-``--thresholds`` value given), in the first of these that applies:
-
-- ``background``: fewer than half of its pixels are foreground (the network sees background);
-- ``no core``: fewer than a fifth of its pixels are instance cores (predicted boundary or depth
-  discontinuities ate it, so it cannot become an instance of its own);
-- then against the found instance (any score) of best mask IoU: ``found`` (IoU >= 0.5, right
-  category, score at or above the threshold), ``low score`` (the same below it), ``wrong
-  category`` (IoU >= 0.5; the categories it was given are counted), ``merged`` (that instance
-  covers at least half of it: joined with a neighbour), else ``split`` (into fragments).
+``--thresholds`` value given): the rules of :mod:`spdpose.evaluation.outcomes` (found, low
+score, wrong category, merged, split, no core, background).
 """
 
 from __future__ import annotations
