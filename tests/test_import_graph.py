@@ -11,7 +11,9 @@ OPTIONAL = ("torch", "torchvision", "ray", "onnx")
 #: load Open3D, the ONNX editor or PyTorch.
 HEAVY = ("spdpose.pipeline.jobs", "spdpose.pipeline.predictor", "spdpose.batch.runner",
          "spdpose.batch.ray_engine", "spdpose.synth", "spdpose.bench", "spdpose.train",
-         "spdpose.models.quantize")
+         "spdpose.models.quantize",
+         # the geometric detector: Open3D, 0.75 s to import
+         "spdpose.detect.default")
 
 
 def _modules():
