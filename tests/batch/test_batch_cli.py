@@ -190,7 +190,7 @@ def test_usage_errors_exit_2(case, frames, tiny_model, tmp_path, monkeypatch):
     assert res.stderr.startswith("error: ") and res.stderr.count("\n") == 1
 
 
-def test_frames_without_masks_go_to_the_bundled_segmenter(tmp_path, source_frames, tiny_model):
+def test_frames_without_masks_go_to_the_default_detector(tmp_path, source_frames, tiny_model):
     top = tmp_path / "redwood"
     (top / "color").mkdir(parents=True)
     (top / "depth").mkdir()
@@ -199,7 +199,7 @@ def test_frames_without_masks_go_to_the_bundled_segmenter(tmp_path, source_frame
     res = run_cli("batch", top, "-o", tmp_path / "o", "-m", tiny_model, "--camera", "real275")
     assert res.exit_code == 0, res.stderr
     (doc,) = lines(tmp_path / "o/results.jsonl")
-    assert doc["inputs"]["segmenter"]["kind"] == "segmenter-rgbd"
+    assert doc["inputs"]["segmenter"]["kind"] == "geometric"
     assert not (tmp_path / "o/errors.jsonl").exists() or not lines(tmp_path / "o/errors.jsonl")
 
 
