@@ -13,7 +13,9 @@ Real frames (``--shared``/real):
 - ``primesense-open3d`` 00000-00004: no object of the six categories; every detection is false.
 
 An object is found when a detection of its category has mask or box IoU >= 0.5 with it (each
-detection matched at most once, greedily by IoU); a detection matching no object is false.
+detection matched at most once, greedily by IoU); a detection matching no object is false. Both
+real frames' true masks hold only pixels with depth (drawn on the depth; derived from it), so on
+real frames a detection's mask and box count its pixels with depth too (the larger IoU wins).
 
 Synthetic frames (``--synth``, a folder written by ``spdpose synth scenes``; e.g. ``--frames 60
 --seed 97``): recall of the objects standing on the table (not tipped over), with and without
@@ -71,22 +73,28 @@ def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(ys.min()), int(xs.min()), int(ys.max()) + 1, int(xs.max()) + 1
 
 
-def overlap(det: Detection, mask: np.ndarray) -> float:
-    """The larger of mask IoU and box IoU."""
-    union = int((det.mask | mask).sum())
-    m = int((det.mask & mask).sum()) / union if union else 0.0
-    return max(m, box_iou(det.bbox, mask_box(mask)))
+def overlap(det: Detection, mask: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """The larger of mask IoU and box IoU; with ``valid`` (H, W) bool, the mask IoU counts
+    only those pixels (the real frames' true masks hold only pixels with depth, a detection's
+    also the depth holes inside its outline).
+    """
+    dm = det.mask if valid is None else det.mask & valid
+    union = int((dm | mask).sum())
+    m = int((dm & mask).sum()) / union if union else 0.0
+    box = mask_box(dm) if dm.any() else det.bbox
+    return max(m, box_iou(det.bbox, mask_box(mask)), box_iou(box, mask_box(mask)))
 
 
-def match(dets: list[Detection], truth: Truth) -> tuple[list[tuple[str, str | None, float]],
-                                                          list[Detection]]:
-    """Each object's matched detection (greedy by decreasing IoU, IoU >= 0.5, any category).
+def match(dets: list[Detection], truth: Truth, valid: np.ndarray | None = None
+          ) -> tuple[list[tuple[str, str | None, float]], list[Detection]]:
+    """Each object's matched detection (greedy by decreasing IoU, IoU >= 0.5, any category;
+    ``valid``: see :func:`overlap`).
 
     Returns:
         (category, matched detection's category or None, IoU) per object; the detections that
         matched no object.
     """
-    pairs = sorted(((overlap(d, m), g, i) for g, (_, m) in enumerate(truth)
+    pairs = sorted(((overlap(d, m, valid), g, i) for g, (_, m) in enumerate(truth)
                     for i, d in enumerate(dets)), reverse=True)
     got: dict[int, tuple[int, float]] = {}
     used: set[int] = set()
@@ -165,7 +173,7 @@ def evaluate(name: str, detector, shared: Path, synth: Path | None,
     out: dict = {"real": {}, "synthetic": None}
     for frame_name, frame, truth in real_frames(shared):
         dets, ms, no_plane = run(detector, frame)
-        rows, false = match(dets, truth)
+        rows, false = match(dets, truth, frame.depth.metres > 0)
         out["real"][frame_name] = {
             "objects": len(truth), "right": sum(p == c for c, p, _ in rows),
             "found_any_category": sum(p is not None for _, p, _ in rows),

@@ -96,6 +96,8 @@ class GeometricSettings:
             middle one (at least 8 cm), and whose largest is below board_max_m, is a standing
             board (a laptop's screen is larger).
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
+        keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
+            nothing of a keyboard in front of it (such points or depth holes) is a board.
         seed: RANSAC's seed.
     """
 
@@ -119,9 +121,10 @@ class GeometricSettings:
     min_top_m: float = 0.03
     max_top_m: float = 0.42
     max_base_m: float = 0.04
-    flat_ratio: float = 0.15
+    flat_ratio: float = 0.17
     board_max_m: float = 0.2
     grow_px: int = 2
+    keyboard_min_m: float = 0.004
     categoriser: str = "size"
     seed: int = 0
 
@@ -289,7 +292,9 @@ def keyboard_pixels(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> n
     rel = geo.points - base
     along, side = rel @ forward, rel @ across
     inside = (np.abs(side) <= half) & (along >= 0) & (along <= depth)
-    pixels = geo.valid & inside & (geo.heights < 0.05) & (geo.heights > -0.02)
+    # The keyboard is above the table (a few millimetres at least); the table's own points in
+    # front of a board leaning on nothing are no keyboard.
+    pixels = geo.valid & inside & (geo.heights < 0.05) & (geo.heights > s.keyboard_min_m)
     corners = np.array([base + a * forward + b * across
                         for a, b in ((0, -half), (0, half), (depth, half), (depth, -half))])
     h, w = geo.valid.shape
@@ -304,9 +309,13 @@ def keyboard_pixels(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> n
     return pixels
 
 
-def with_keyboard(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> Segment:
-    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined."""
+def with_keyboard(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> Segment | None:
+    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined; None when nothing of
+    a keyboard lies in front of it (a board).
+    """
     board = keyboard_pixels(lid, geo, s).ravel()
+    if not board.any():
+        return None
     board[lid.pixels] = False
     with_depth = np.flatnonzero(board & geo.valid.ravel())
     holes = np.flatnonzero(board & ~geo.valid.ravel())
@@ -338,7 +347,12 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
     merged = merge_segments(pieces)
     for k, seg in enumerate(merged):
         if seg is not None and is_lid(seg, s):
-            merged[k] = with_keyboard(seg, geo, s)
+            laptop = with_keyboard(seg, geo, s)
+            if laptop is None:
+                rejected.append((seg, "a standing flat board (no keyboard in front)"))
+                merged[k] = None
+                continue
+            merged[k] = laptop
             # Pieces of the keyboard found on their own are now part of the laptop.
             inside = np.zeros(seg.mask.size, bool)
             inside[merged[k].pixels] = True
