@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from spdpose.categories import CATEGORIES
+from spdpose.categories import CATEGORIES, category_of
 from spdpose.detect.categorise import categorise, classifier_probabilities, size_likelihoods
 from spdpose.detect.detection import Detection, detections_from_files
 from spdpose.detect.geometric import (
@@ -20,8 +20,10 @@ from spdpose.detect.geometric import (
     working_frame,
 )
 from spdpose.detect.planes import find_planes, support_and_walls
+from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.geometry.camera import Intrinsics, preset
 from spdpose.io.nocs_files import read_instance_mask
+from spdpose.io.safe_pickle import load_pickle
 from spdpose.pipeline.predictor import load_frame
 from spdpose.pipeline.preprocess import mask_bbox
 from spdpose.synth.generate import GeneratorConfig, generate_scenes
@@ -304,7 +306,7 @@ def test_proposals_on_heldout_synthetic(detector, heldout_frames):
         for _, mask in objs:
             total += 1
             found += max((iou(m, mask) for m in masks), default=0.0) >= 0.5
-    assert found / total >= 0.7  # measured on the 60 frames of the benchmark: 0.83
+    assert found / total >= 0.7  # measured on the 60 frames of the benchmark: 0.87
 
 
 def cppf_frame():
@@ -334,10 +336,32 @@ def test_real_frame_detections(detector):
     right = 0
     for t in truth:
         right += any(d.category == t.category and iou(d.mask, t.mask) >= 0.5 for d in dets)
-    # Measured 2 of 6 (laptop with its keyboard, the front mug): a regression guard, not the
-    # issue's target (5 of 6).
+    # Measured 2 of 6 (laptop with its keyboard, the front mug) and no false object: a
+    # regression guard, not the target (5 of 6).
     assert right >= 2
     assert len(dets) <= 6
+
+
+def test_scene5_frame_detections(detector):
+    # The REAL275 frame with ground truth (held out: not tuned on before this test was written).
+    folder = shared_data("real", "real275-scene5-0001")
+    frame = load_frame(folder / "0001_color.png", folder / "0001_depth.png", preset("real275"))
+    label = load_pickle(folder / "0001_label.pkl")
+    ids = masks_from_boxes(frame.depth.metres, frame.intrinsics, label["poses"], label["size"])
+    truth = [(category_of(int(c)), ids == k + 1) for k, c in enumerate(label["class_ids"])]
+    dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    valid = frame.depth.metres > 0
+    right, used = 0, set()
+    for cat, mask in truth:
+        hits = [i for i, d in enumerate(dets) if i not in used and d.category == cat
+                and iou(d.mask & valid, mask) >= 0.5]
+        if hits:
+            used.add(hits[0])
+            right += 1
+    assert right >= 5  # of 6: measured 5 (the small white bottle is taken for a can)
+    # False: on no object, whatever the category (measured 1: the books).
+    false = [d for d in dets if all(iou(d.mask & valid, m) < 0.5 for _, m in truth)]
+    assert len(false) <= 1
 
 
 def test_primesense_frames_few_false_objects(detector):
@@ -354,4 +378,4 @@ def test_primesense_frames_few_false_objects(detector):
                                          intrinsics=frame.intrinsics))
         except NoSupportPlane:
             pass
-    assert false <= 5  # measured 4 in 5 frames (small pieces of furniture at the frame's edge)
+    assert false <= 5  # measured 4 in 5 frames (pieces of furniture at the frame's edge)
