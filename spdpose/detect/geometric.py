@@ -86,8 +86,6 @@ class GeometricSettings:
             (Euclidean clusters of radius ``cluster_eps_m``, Open3D ``cluster_dbscan``:
             bridges small depth holes, about 1.5x slower per frame).
         max_width_m: a piece wider than this on the table is no object of the six.
-        wide_wall_band_m: a too wide piece is clustered again without its points this near a
-            wall.
         min_pixels: pieces smaller than this (px) are noise.
         min_points, min_top_m, max_top_m, max_base_m: an object has this many pixels with
             depth, its top is between min_top_m and max_top_m, its bottom reaches down to
@@ -98,6 +96,8 @@ class GeometricSettings:
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
+        categoriser: ``size`` (the classifier's probability times the size likelihood,
+            :mod:`spdpose.detect.categorise`) or ``classifier`` (its probability alone).
         seed: RANSAC's seed.
     """
 
@@ -115,7 +115,6 @@ class GeometricSettings:
     clustering: str = "grid"
     edge_relative: float = 0.015
     max_width_m: float = 0.55
-    wide_wall_band_m: float = 0.04
     min_pixels: int = 4
     min_points: int = 40
     min_top_m: float = 0.03
