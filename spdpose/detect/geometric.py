@@ -75,6 +75,8 @@ class GeometricSettings:
             back at full resolution); the pixel counts below are at that resolution.
         sample_stride: RANSAC sees every n-th of those pixels in both directions.
         plane_distance_m: RANSAC inlier distance; also what counts as the table.
+        max_planes, ransac_iterations: planes taken off the frame, largest first, and RANSAC
+            iterations per plane.
         min_up: a support plane's normal has at least this component along the camera's up.
         wall_extent_m: a non-up plane at least this large is a wall.
         min_height_m, max_height_m: candidate points' heights over the support.
@@ -104,6 +106,8 @@ class GeometricSettings:
     work_stride: int = 2
     sample_stride: int = 4
     plane_distance_m: float = 0.012
+    max_planes: int = 5
+    ransac_iterations: int = 200
     min_up: float = 0.3
     wall_extent_m: float = 0.8
     min_height_m: float = 0.01
@@ -139,7 +143,8 @@ def scene_geometry(depth_m: np.ndarray, intrinsics: Intrinsics, s: GeometricSett
     valid = (depth_m > 0) & (depth_m < s.max_depth_m)
     st = s.sample_stride
     sample = points[::st, ::st][valid[::st, ::st]]
-    planes = find_planes(sample, distance_m=s.plane_distance_m, iterations=200, seed=s.seed)
+    planes = find_planes(sample, distance_m=s.plane_distance_m, max_planes=s.max_planes,
+                         iterations=s.ransac_iterations, seed=s.seed)
     support, walls = support_and_walls(planes, min_up=s.min_up, wall_extent_m=s.wall_extent_m)
     if support is None:
         return None
