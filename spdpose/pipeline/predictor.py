@@ -17,13 +17,17 @@ import onnxruntime
 
 from spdpose import __version__
 from spdpose.categories import class_id, implausible_size
+from spdpose.detect.choice import DEFAULT_DETECTOR
+from spdpose.detect.default import open_detector
 from spdpose.detect.detection import Detection
+from spdpose.detect.onnx_segmenter import Segmenter
 from spdpose.errors import InputError
 from spdpose.geometry.align import ransac_umeyama_many
 from spdpose.geometry.camera import Intrinsics, backproject
 from spdpose.io.images import DepthImage, read_depth, read_rgb
 from spdpose.io.outputs import frame_stem
 from spdpose.io.results import STATUS_FIT_FAILED, STATUS_OK, STATUS_TOO_FEW_POINTS, FrameResult, ObjectResult
+from spdpose.models import default_deformnet
 from spdpose.pipeline.deformnet import DeformNetSession
 from spdpose.pipeline.preprocess import MIN_POINTS, first_occurrences, prepare_instance
 from spdpose.pipeline.refine import instance_points, refine_pose
@@ -87,11 +91,20 @@ def _software() -> dict:
             "opencv": cv2.__version__}
 
 
+#: ``Predictor(model=BUNDLED)``, the default: the bundled DeformNet.
+BUNDLED = object()
+
+
 class Predictor:
     """Poses from detections, with a DeformNet model or with given NOCS maps.
 
+    ``Predictor().predict(frame)`` runs the bundled models end to end: without detections, the
+    frame's objects come from the default detector (:func:`spdpose.detect.default.open_detector`,
+    the geometric one), opened on first need.
+
     Args:
-        model: a DeformNet ONNX path or loaded session; None for NOCS-map mode only.
+        model: a DeformNet ONNX path or loaded session; :data:`BUNDLED` (the default): the
+            bundled one; None for NOCS-map mode only.
         threads: onnxruntime intra-op threads (0: all cores).
         max_window: cap of the square crop window, px (reference: 440).
         device: where the network runs: ``cpu`` or ``cuda`` (the onnxruntime-gpu package).
@@ -100,9 +113,13 @@ class Predictor:
             :data:`spdpose.pipeline.refine_options.DEFAULT_REFINE`.
     """
 
-    def __init__(self, model: str | Path | DeformNetSession | None = None, *, threads: int = 0,
-                 max_window: int = 440, device: str = "cpu",
+    def __init__(self, model: str | Path | DeformNetSession | None | object = BUNDLED, *,
+                 threads: int = 0, max_window: int = 440, device: str = "cpu",
                  refine: str | RefineSettings | None = None):
+        if model is BUNDLED:
+            model = default_deformnet()
+        self.threads = threads
+        self.detector: Segmenter | None = None
         if model is None or isinstance(model, DeformNetSession):
             self.session = model
         else:
@@ -126,13 +143,15 @@ class Predictor:
                            timings_ms={}, warnings=list(frame.warnings), software=self._software,
                            refine=self.refine.method if self.refine else REFINE_NONE)
 
-    def predict(self, frame: Frame, detections: list[Detection], *, seed: int = 0,
+    def predict(self, frame: Frame, detections: list[Detection] | None = None, *, seed: int = 0,
                 nocs_map: np.ndarray | None = None, inputs: dict | None = None) -> FrameResult:
         """Poses, sizes and shapes of the detections of one frame.
 
         Args:
             frame: the frame.
-            detections: its detections (category, score, mask, box).
+            detections: its detections (category, score, mask, box); None: the default
+                detector's (:attr:`detector`, opened on first need), recorded in the result's
+                inputs and warnings as ``predict`` records them.
             seed: seed of the point sampling and RANSAC; same inputs and seed, same result.
             nocs_map: (H, W, 3) NOCS coordinates to align instead of running the network (the
                 NOCS baseline's last stage).
@@ -142,7 +161,17 @@ class Predictor:
             A :class:`FrameResult` whose objects follow the detections' order.
         """
         with self.serial_blas():
-            return self._predict(frame, detections, seed, nocs_map, inputs)
+            if detections is not None:
+                return self._predict(frame, detections, seed, nocs_map, inputs)
+            if self.detector is None:
+                self.detector = open_detector(DEFAULT_DETECTOR, threads=self.threads)
+            dets = self.detector.detect(frame.rgb, frame.depth.metres,
+                                        intrinsics=frame.intrinsics)
+            doc = self._predict(frame, dets, seed, nocs_map, inputs)
+            doc.inputs["segmenter"] = {**self.detector.info(), "score_threshold":
+                                       self.detector.default_score_threshold}
+            doc.warnings.extend(getattr(self.detector, "warnings", []))
+            return doc
 
     def _predict(self, frame: Frame, detections: list[Detection], seed: int,
                  nocs_map: np.ndarray | None, inputs: dict | None) -> FrameResult:

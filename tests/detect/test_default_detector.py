@@ -101,3 +101,20 @@ def test_batch_defaults_to_geometric(tmp_path):
     assert res.exit_code == 0, res.stderr
     doc = json.loads((tmp_path / "out" / "0000.json").read_text())
     assert doc["inputs"]["segmenter"]["kind"] == "geometric"
+
+
+def test_predictor_with_no_arguments_detects_by_itself():
+    from spdpose.io.images import DepthImage
+    from spdpose.pipeline.predictor import Frame, Predictor
+
+    depth, _ = render([Cylinder(0.0, 0.0, 0.035, 0.12)])
+    rgb = np.full(depth.shape + (3,), 90, np.uint8)
+    frame = Frame(rgb, DepthImage(depth.astype(np.float64), "npy-float"), CAMERA)
+    result = Predictor().predict(frame, seed=0)
+    assert result.inputs["segmenter"]["kind"] == "geometric"
+    assert result.model["name"] == "deformnet_lite"
+    # No table: the fallback, said in the warnings.
+    wall, _ = render([], table=False, wall_z=0.5)
+    result = Predictor().predict(Frame(rgb, DepthImage(wall.astype(np.float64), "npy-float"),
+                                       CAMERA), seed=0)
+    assert NO_PLANE_WARNING in result.warnings

@@ -175,8 +175,9 @@ def test_unknown_refine_method_is_an_input_error():
 
 
 def _cli_doc(*extra: str) -> dict:
+    # The golden document was written with the bundled segmenter's detections.
     res = run_cli("predict", FRAME / "0007_color.png", FRAME / "0007_depth.png", "-o", "-",
-                  "--no-timings", *extra)
+                  "--no-timings", "--detector", "segmenter", *extra)
     assert res.exit_code == 0, res.stderr
     return json.loads(res.stdout)
 
