@@ -87,6 +87,10 @@ def register(app: typer.Typer) -> None:
         output: str | None = typer.Option(
             None, "--output", "-o", help="Output folder, or '-' for the JSON document on stdout."),
         overlay: bool = common.OVERLAY_OPTION,
+        write_masks: bool = typer.Option(
+            False, "--write-masks", help="Also write <stem>_mask.png: the detections' instance "
+            "masks in the NOCS convention (id in the red channel, 255 elsewhere), reusable with "
+            "--masks."),
         ply: bool = common.PLY_OPTION,
         ply_frame: str = common.PLY_FRAME_OPTION,
         seed: int = typer.Option(0, "--seed", help="Seed of point sampling and RANSAC."),
@@ -137,7 +141,8 @@ def register(app: typer.Typer) -> None:
                    else None)
             load_ms = 1e3 * (time.perf_counter() - t0)
             options = OutputOptions(ply=ply and to_folder, ply_frame=ply_frame,
-                                    overlay=overlay and to_folder)
+                                    overlay=overlay and to_folder,
+                                    masks=write_masks and to_folder)
             result, rendered = predict_files(
                 predictor, files, intr, intrinsics_source=source, depth_scale=depth_scale,
                 seed=seed, options=options, timings=timings, segmenter=seg,

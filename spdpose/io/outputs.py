@@ -80,8 +80,10 @@ _PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 1
             (145, 30, 180), (70, 240, 240), (240, 50, 230)]
 
 
-def draw_overlay(rgb: np.ndarray, objects: list[ObjectResult], intrinsics: Intrinsics) -> np.ndarray:
-    """The colour image with each object's projected 3D box, axes and category.
+def draw_overlay(rgb: np.ndarray, objects: list[ObjectResult], intrinsics: Intrinsics,
+                 masks: list[np.ndarray] | None = None) -> np.ndarray:
+    """The colour image with each object's projected 3D box, axes and category, and the outline
+    of its instance mask when ``masks`` (one (H, W) bool per object) are given.
 
     Args:
         rgb: (H, W, 3) uint8 RGB.
@@ -90,6 +92,10 @@ def draw_overlay(rgb: np.ndarray, objects: list[ObjectResult], intrinsics: Intri
         (H, W, 3) uint8 RGB.
     """
     img = np.ascontiguousarray(rgb.copy())
+    for k, mask in enumerate(masks or []):
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(img, contours, -1, _PALETTE[k % len(_PALETTE)], 1, cv2.LINE_AA)
     for k, obj in enumerate(objects):
         colour = _PALETTE[k % len(_PALETTE)]
         sRT = obj.sRT
@@ -122,11 +128,32 @@ class OutputOptions:
         ply: write one PLY per reconstructed object.
         ply_frame: ``nocs`` (model frame, NOCS units) or ``camera`` (posed and scaled, metres).
         overlay: write ``<stem>_overlay.png``.
+        masks: write the detections' instance masks as ``<stem>_mask.png`` (the NOCS
+            convention: the instance id in the red channel, 255 elsewhere).
     """
 
     ply: bool = True
     ply_frame: str = "nocs"
     overlay: bool = False
+    masks: bool = False
+
+
+def instance_mask_png(masks: list[tuple[int, np.ndarray]], shape: tuple[int, int]) -> bytes:
+    """A NOCS-convention instance-id PNG (3 channels, the id in red, 255 where no instance;
+    an earlier instance keeps a pixel two masks share).
+
+    Args:
+        masks: (instance id 1..254, (H, W) bool) per instance; shape: (H, W).
+    """
+    ids = np.full(shape, 255, np.uint8)
+    for inst, mask in reversed(masks):
+        ids[mask] = inst
+    img = np.full(shape + (3,), 255, np.uint8)
+    img[..., 2] = ids  # OpenCV writes BGR: channel 2 is red
+    ok, png = cv2.imencode(".png", img)
+    if not ok:
+        raise InputError(None, "could not encode the instance mask image")
+    return png.tobytes()
 
 
 def umask_mode() -> int:
@@ -148,9 +175,14 @@ def _check_out_dir(out_dir: Path) -> None:
 
 
 def render_outputs(result: FrameResult, options: OutputOptions, rgb: np.ndarray | None,
-                   intrinsics: Intrinsics) -> dict[str, bytes]:
+                   intrinsics: Intrinsics, masks: list[np.ndarray] | None = None
+                   ) -> dict[str, bytes]:
     """All files of a frame as ``{file name: bytes}``, the JSON last. Sets each object's
     ``reconstruction`` to its PLY's file name (relative to the output folder).
+
+    Args:
+        masks: the objects' instance masks ((H, W) bool, in the objects' order): outlined on
+            the overlay and, with ``options.masks``, written as ``<stem>_mask.png``.
     """
     if options.ply_frame not in ("nocs", "camera"):
         raise InputError("--ply-frame", f"must be 'nocs' or 'camera', got {options.ply_frame!r}")
@@ -163,12 +195,20 @@ def render_outputs(result: FrameResult, options: OutputOptions, rgb: np.ndarray 
                 obj.shape.astype(np.float64) @ obj.sRT[:3, :3].T + obj.sRT[:3, 3])
             files[name] = ply_bytes(pts)
             obj.reconstruction = name
+    if masks is not None and len(masks) != len(result.objects):
+        masks = None  # not the objects' masks: nothing to outline or write
     if options.overlay and rgb is not None:
-        ok, png = cv2.imencode(".png", cv2.cvtColor(draw_overlay(rgb, result.objects, intrinsics),
-                                                    cv2.COLOR_RGB2BGR))
+        ok, png = cv2.imencode(".png", cv2.cvtColor(
+            draw_overlay(rgb, result.objects, intrinsics, masks), cv2.COLOR_RGB2BGR))
         if not ok:
             raise InputError(None, "could not encode the overlay image")
         files[f"{result.stem}_overlay.png"] = png.tobytes()
+    if options.masks and masks is not None and rgb is not None:
+        # NOCS ids are 1..254 (255 is the background): others get their position instead.
+        files[f"{result.stem}_mask.png"] = instance_mask_png(
+            [(obj.instance_id if 1 <= obj.instance_id <= 254 else k + 1, m)
+             for k, (obj, m) in enumerate(zip(result.objects, masks, strict=True))],
+            rgb.shape[:2])
     files[f"{result.stem}.json"] = result.to_json().encode("utf-8")
     return files
 

@@ -137,7 +137,9 @@ def _predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsi
     stages = {"read": 1e3 * (t1 - t0), "detect": 1e3 * (t2 - t1), **result.timings_ms,
               "total": 1e3 * (t3 - t0)}
     result.timings_ms = stages if timings else None
-    rendered = render_outputs(result, options or OutputOptions(), frame.rgb, frame.intrinsics)
+    # The objects follow the detections' order (Predictor.predict).
+    rendered = render_outputs(result, options or OutputOptions(), frame.rgb, frame.intrinsics,
+                              [d.mask for d in detections])
     return result, rendered
 
 

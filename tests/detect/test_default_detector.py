@@ -118,3 +118,26 @@ def test_predictor_with_no_arguments_detects_by_itself():
     result = Predictor().predict(Frame(rgb, DepthImage(wall.astype(np.float64), "npy-float"),
                                        CAMERA), seed=0)
     assert NO_PLANE_WARNING in result.warnings
+
+
+def test_predict_writes_the_detections_masks(tmp_path):
+    from spdpose.io.nocs_files import read_instance_mask
+
+    depth, ids = render([Cylinder(-0.1, 0.0, 0.035, 0.12), Cylinder(0.15, 0.05, 0.04, 0.10)])
+    rgb, depth_png = write(tmp_path / "in", "0000", depth)
+    out = tmp_path / "out"
+    res = run_cli("predict", rgb, depth_png, "-o", out, "-q", "--overlay", "--write-masks",
+                  "--no-ply")
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads((out / "0000.json").read_text())
+    written = read_instance_mask(out / "0000_mask.png")
+    assert sorted(int(v) for v in np.unique(written) if 0 < v < 255) == sorted(
+        o["instance_id"] for o in doc["objects"])
+    assert (out / "0000_overlay.png").is_file()
+    # The written masks are what predict reads back with --masks (same objects, same order).
+    labels = tmp_path / "labels.json"
+    labels.write_text(json.dumps({str(o["instance_id"]): o["category"] for o in doc["objects"]}))
+    again = run_cli("predict", rgb, depth_png, "--masks", out / "0000_mask.png", "--labels",
+                    labels, "-o", "-", "-q")
+    assert again.exit_code == 0, again.stderr
+    assert len(json.loads(again.stdout)["objects"]) == len(doc["objects"])
