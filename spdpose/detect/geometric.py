@@ -36,6 +36,7 @@ from spdpose.categories import CATEGORIES
 from spdpose.detect.categorise import categorise, classifier_probabilities, size_likelihoods
 from spdpose.detect.classifier import InstanceClassifier, load_classifier
 from spdpose.detect.detection import Detection
+from spdpose.detect.laptop import is_lid, with_keyboard
 from spdpose.detect.planes import find_planes, support_and_walls
 from spdpose.detect.segments import (
     SceneGeometry,
@@ -43,7 +44,6 @@ from spdpose.detect.segments import (
     candidate_pixels,
     clusters,
     grid_clusters,
-    join,
     merge_segments,
     pixel_points,
     plane_basis,
@@ -261,77 +261,6 @@ def split_wide(seg: Segment, geo: SceneGeometry, s: GeometricSettings,
     return out
 
 
-def is_lid(seg: Segment, s: GeometricSettings) -> bool:
-    """Whether a segment looks like a laptop's open lid alone: flat, at least ``board_max_m``
-    long, standing on the table.
-    """
-    e = seg.extents
-    return bool(e[0] >= s.board_max_m and e[2] < s.flat_ratio * e[1] and seg.base < 0.03)
-
-
-def keyboard_pixels(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> np.ndarray:
-    """The pixels of the keyboard in front of a laptop's lid, (H, W) bool.
-
-    A black keyboard gives the depth camera little to see, so the keyboard is placed where it
-    must be: on the table, in front of the lid's bottom edge (on the side the lid faces, which
-    is the camera's side when the screen is seen), as wide as the lid and as deep as the lid is
-    long. Its pixels are those with points there less than 5 cm over the table, and those
-    without depth inside its outline in the image.
-    """
-    n_t = geo.support.normal
-    centred = lid.points - lid.points.mean(axis=0)
-    _, vecs = np.linalg.eigh(centred.T @ centred)
-    normal = vecs[:, 0]
-    if normal @ -lid.points.mean(axis=0) < 0:
-        normal = -normal
-    forward = normal - (normal @ n_t) * n_t
-    if np.linalg.norm(forward) < 0.2:  # a lid lying flat: nothing in front of it
-        return np.zeros(geo.valid.shape, bool)
-    forward /= np.linalg.norm(forward)
-    across = np.cross(n_t, forward)
-    low = lid.points[lid.heights < lid.base + 0.02]
-    base = low.mean(axis=0)
-    half = 0.5 * float(np.ptp(low @ across)) + 0.01
-    depth = max(float(lid.extents[1]), 0.7 * float(lid.extents[0])) + 0.02
-    rel = geo.points - base
-    along, side = rel @ forward, rel @ across
-    inside = (np.abs(side) <= half) & (along >= 0) & (along <= depth)
-    # The keyboard is above the table (a few millimetres at least); the table's own points in
-    # front of a board leaning on nothing are no keyboard.
-    pixels = geo.valid & inside & (geo.heights < 0.05) & (geo.heights > s.keyboard_min_m)
-    corners = np.array([base + a * forward + b * across
-                        for a, b in ((0, -half), (0, half), (depth, half), (depth, -half))])
-    h, w = geo.valid.shape
-    z = corners @ np.array([0.0, 0.0, 1.0])
-    if np.all(z > 0):
-        fx = geo.intrinsics.fx
-        uv = np.c_[corners[:, 0] * fx / z + geo.intrinsics.cx,
-                   corners[:, 1] * geo.intrinsics.fy / z + geo.intrinsics.cy]
-        outline = np.zeros((h, w), np.uint8)
-        cv2.fillConvexPoly(outline, np.round(uv).astype(np.int32), 1)
-        pixels |= (outline > 0) & ~geo.valid
-    return pixels
-
-
-def with_keyboard(lid: Segment, geo: SceneGeometry, s: GeometricSettings) -> Segment | None:
-    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined; None when nothing of
-    a keyboard lies in front of it (a board).
-    """
-    board = keyboard_pixels(lid, geo, s).ravel()
-    if not board.any():
-        return None
-    board[lid.pixels] = False
-    with_depth = np.flatnonzero(board & geo.valid.ravel())
-    holes = np.flatnonzero(board & ~geo.valid.ravel())
-    out = lid
-    if len(with_depth):
-        p = geo.points.reshape(-1, 3)[with_depth].astype(np.float64)
-        out = join(lid, Segment(with_depth, lid.shape, p,
-                                geo.heights.ravel()[with_depth].astype(np.float64),
-                                p @ plane_basis(geo.support.normal).T))
-    return replace(out, holes=np.concatenate([out.holes, holes]))
-
-
 def segments_on_support(geo: SceneGeometry, s: GeometricSettings
                         ) -> tuple[list[Segment], list[tuple[Segment, str]]]:
     """The object segments of a frame and the rejected ones with the reason."""
@@ -350,8 +279,8 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             pieces.append(seg)
     merged = merge_segments(pieces)
     for k, seg in enumerate(merged):
-        if seg is not None and is_lid(seg, s):
-            laptop = with_keyboard(seg, geo, s)
+        if seg is not None and is_lid(seg, min_length_m=s.board_max_m, flat_ratio=s.flat_ratio):
+            laptop = with_keyboard(seg, geo, min_height_m=s.keyboard_min_m)
             if laptop is None:
                 rejected.append((seg, "a standing flat board (no keyboard in front)"))
                 merged[k] = None
@@ -372,13 +301,6 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
         else:
             kept.append(seg)
     return kept, rejected
-
-
-def box_diagonal_m(seg: Segment) -> float:
-    """The diagonal of the segment's visible extent, m (a lower bound of the object's box's:
-    the far side is hidden).
-    """
-    return float(np.linalg.norm(seg.extents))
 
 
 def working_frame(depth_m: np.ndarray, intrinsics: Intrinsics, stride: int

@@ -1,0 +1,85 @@
+"""A laptop seen by a depth camera: its lid, and the keyboard the camera barely sees.
+
+Black keys return little depth, so a laptop often shows up as its lid alone, a flat piece that
+looks like a standing board. What makes it a laptop is the keyboard in front of it, which these
+functions place where it must lie and collect (its raised points and its depth holes).
+
+Points are in the camera frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from spdpose.detect.segments import SceneGeometry, Segment, join, plane_basis
+from spdpose.geometry.camera import project
+
+
+def is_lid(seg: Segment, *, min_length_m: float, flat_ratio: float) -> bool:
+    """Whether a segment looks like a laptop's open lid alone: flat (its thinnest extent below
+    ``flat_ratio`` times its middle one), at least ``min_length_m`` long, standing on the table.
+    """
+    e = seg.extents
+    return bool(e[0] >= min_length_m and e[2] < flat_ratio * e[1] and seg.base < 0.03)
+
+
+def keyboard_pixels(lid: Segment, geo: SceneGeometry, *, min_height_m: float) -> np.ndarray:
+    """The pixels of the keyboard in front of a laptop's lid, (H, W) bool.
+
+    A black keyboard gives the depth camera little to see, so the keyboard is placed where it
+    must be: on the table, in front of the lid's bottom edge (on the side the lid faces, which
+    is the camera's side when the screen is seen), as wide as the lid and as deep as the lid is
+    long. Its pixels are those with points there between ``min_height_m`` and 5 cm over the
+    table, and those without depth inside its outline in the image.
+    """
+    n_t = geo.support.normal
+    centred = lid.points - lid.points.mean(axis=0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    normal = vecs[:, 0]
+    if normal @ -lid.points.mean(axis=0) < 0:
+        normal = -normal
+    forward = normal - (normal @ n_t) * n_t
+    if np.linalg.norm(forward) < 0.2:  # a lid lying flat: nothing in front of it
+        return np.zeros(geo.valid.shape, bool)
+    forward /= np.linalg.norm(forward)
+    across = np.cross(n_t, forward)
+    low = lid.points[lid.heights < lid.base + 0.02]
+    base = low.mean(axis=0)
+    half = 0.5 * float(np.ptp(low @ across)) + 0.01
+    depth = max(float(lid.extents[1]), 0.7 * float(lid.extents[0])) + 0.02
+    rel = geo.points - base
+    along, side = rel @ forward, rel @ across
+    inside = (np.abs(side) <= half) & (along >= 0) & (along <= depth)
+    # The keyboard is above the table (a few millimetres at least); the table's own points in
+    # front of a board leaning on nothing are no keyboard.
+    pixels = geo.valid & inside & (geo.heights < 0.05) & (geo.heights > min_height_m)
+    corners = np.array([base + a * forward + b * across
+                        for a, b in ((0, -half), (0, half), (depth, half), (depth, -half))])
+    if np.all(corners[:, 2] > 0):
+        outline = np.zeros(geo.valid.shape, np.uint8)
+        uv = np.round(project(corners, geo.intrinsics)).astype(np.int32)
+        cv2.fillConvexPoly(outline, uv, 1)
+        pixels |= (outline > 0) & ~geo.valid
+    return pixels
+
+
+def with_keyboard(lid: Segment, geo: SceneGeometry, *, min_height_m: float) -> Segment | None:
+    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined; None when nothing of
+    a keyboard lies in front of it (a board).
+    """
+    board = keyboard_pixels(lid, geo, min_height_m=min_height_m).ravel()
+    if not board.any():
+        return None
+    board[lid.pixels] = False
+    with_depth = np.flatnonzero(board & geo.valid.ravel())
+    holes = np.flatnonzero(board & ~geo.valid.ravel())
+    out = lid
+    if len(with_depth):
+        p = geo.points.reshape(-1, 3)[with_depth].astype(np.float64)
+        out = join(lid, Segment(with_depth, lid.shape, p,
+                                geo.heights.ravel()[with_depth].astype(np.float64),
+                                p @ plane_basis(geo.support.normal).T))
+    return replace(out, holes=np.concatenate([out.holes, holes]))
