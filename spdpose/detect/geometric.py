@@ -280,7 +280,14 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
     merged = merge_segments(pieces)
     for k, seg in enumerate(merged):
         if seg is not None and is_lid(seg, min_length_m=s.board_max_m, flat_ratio=s.flat_ratio):
-            laptop = with_keyboard(seg, geo, min_height_m=s.keyboard_min_m)
+            # Other objects standing in front of or behind the lid are no keyboard (pieces of
+            # the keyboard itself are low: most of their points within 1.5 cm of the table).
+            others = np.zeros(geo.valid.size, bool)
+            for other in merged:
+                if (other is not None and other is not seg and other.top > 0.05
+                        and np.median(other.heights) > 0.015):
+                    others[other.pixels] = True
+            laptop = with_keyboard(seg, geo, min_height_m=s.keyboard_min_m, others=others)
             if laptop is None:
                 rejected.append((seg, "a standing flat board (no keyboard in front)"))
                 merged[k] = None
@@ -288,8 +295,8 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             merged[k] = laptop
             # Pieces of the keyboard found on their own are now part of the laptop.
             inside = np.zeros(seg.mask.size, bool)
-            inside[merged[k].pixels] = True
-            inside[merged[k].holes] = True
+            inside[laptop.pixels] = True
+            inside[laptop.holes] = True
             for j, other in enumerate(merged):
                 if j != k and other is not None and inside[other.pixels].mean() > 0.5:
                     merged[j] = None

@@ -26,20 +26,21 @@ def is_lid(seg: Segment, *, min_length_m: float, flat_ratio: float) -> bool:
     return bool(e[0] >= min_length_m and e[2] < flat_ratio * e[1] and seg.base < 0.03)
 
 
-def keyboard_pixels(lid: Segment, geo: SceneGeometry, *, min_height_m: float) -> np.ndarray:
-    """The pixels of the keyboard in front of a laptop's lid, (H, W) bool.
+def keyboard_pixels(lid: Segment, geo: SceneGeometry, *, min_height_m: float,
+                    side: int = 1) -> np.ndarray:
+    """The pixels of the keyboard beside a laptop's lid, (H, W) bool.
 
     A black keyboard gives the depth camera little to see, so the keyboard is placed where it
-    must be: on the table, in front of the lid's bottom edge (on the side the lid faces, which
-    is the camera's side when the screen is seen), as wide as the lid and as deep as the lid is
-    long. Its pixels are those with points there between ``min_height_m`` and 5 cm over the
-    table, and those without depth inside its outline in the image.
+    must be: on the table, against the lid's bottom edge on one ``side`` of it (1: the camera's
+    side, -1: the far side), as wide as the lid and as deep as the lid is long. Its pixels are
+    those with points there between ``min_height_m`` and 5 cm over the table, and those without
+    depth inside its outline in the image.
     """
     n_t = geo.support.normal
     centred = lid.points - lid.points.mean(axis=0)
     _, vecs = np.linalg.eigh(centred.T @ centred)
     normal = vecs[:, 0]
-    if normal @ -lid.points.mean(axis=0) < 0:
+    if side * (normal @ -lid.points.mean(axis=0)) < 0:
         normal = -normal
     forward = normal - (normal @ n_t) * n_t
     if np.linalg.norm(forward) < 0.2:  # a lid lying flat: nothing in front of it
@@ -66,14 +67,24 @@ def keyboard_pixels(lid: Segment, geo: SceneGeometry, *, min_height_m: float) ->
     return pixels
 
 
-def with_keyboard(lid: Segment, geo: SceneGeometry, *, min_height_m: float) -> Segment | None:
-    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined; None when nothing of
-    a keyboard lies in front of it (a board).
+def with_keyboard(lid: Segment, geo: SceneGeometry, *, min_height_m: float,
+                  others: np.ndarray | None = None) -> Segment | None:
+    """A laptop's lid with its keyboard (:func:`keyboard_pixels`) joined, on the side of the lid
+    where more of a keyboard lies (the camera sees the screen or the lid's back); None when
+    nothing of a keyboard lies on either side (a board).
+
+    Args:
+        others: (H * W,) bool, pixels of other objects, never keyboard.
     """
-    board = keyboard_pixels(lid, geo, min_height_m=min_height_m).ravel()
+    sides = [keyboard_pixels(lid, geo, min_height_m=min_height_m, side=side).ravel()
+             for side in (1, -1)]
+    for board in sides:
+        board[lid.pixels] = False
+        if others is not None:
+            board &= ~others
+    board = max(sides, key=lambda b: int(b.sum()))
     if not board.any():
         return None
-    board[lid.pixels] = False
     with_depth = np.flatnonzero(board & geo.valid.ravel())
     holes = np.flatnonzero(board & ~geo.valid.ravel())
     out = lid
