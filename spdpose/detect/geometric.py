@@ -106,7 +106,7 @@ class GeometricSettings:
     work_stride: int = 2
     sample_stride: int = 4
     plane_distance_m: float = 0.012
-    max_planes: int = 5
+    max_planes: int = 4
     ransac_iterations: int = 200
     min_up: float = 0.3
     wall_extent_m: float = 0.8
