@@ -378,4 +378,4 @@ def test_primesense_frames_few_false_objects(detector):
                                          intrinsics=frame.intrinsics))
         except NoSupportPlane:
             pass
-    assert false <= 5  # measured 4 in 5 frames (pieces of furniture at the frame's edge)
+    assert false <= 5  # measured 3 in 5 frames (pieces of furniture at the frame's edge)
