@@ -67,8 +67,9 @@ def register(app: typer.Typer) -> None:
             "the reference of the answer differences). Default: the bundled model."),
         segmenter: str | None = typer.Option(
             None, "--segmenter", help="Segmenter ONNX file, 'geometric' for the geometric "
-            "detector (predict's default), or 'none' for the frames' mask files. Default: the "
-            "bundled segmenter when installed, else the mask files."),
+            "detector, or 'none' for the frames' mask files. Default: what predict detects with "
+            "(the geometric detector) when the bundled models are installed, else the mask "
+            "files."),
         frames: int = typer.Option(20, "--frames", "-n", help="Synthetic frames to time."),
         objects: int = typer.Option(
             4, "--objects", help="Objects placed in each synthetic frame (the paper's timing "
@@ -95,7 +96,7 @@ def register(app: typer.Typer) -> None:
             default_net, default_seg = default_model_paths()
             models = list(model or ([default_net] if default_net is not None else []))
             if segmenter is None:
-                seg = default_seg
+                seg = "geometric" if default_seg is not None else None
             elif segmenter.lower() == "none":
                 seg = None
             elif segmenter == "geometric":
