@@ -16,7 +16,7 @@ from spdpose.batch.journal import document_line
 from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig, fixed_intrinsics
 from spdpose.detect.choice import detector_choice
 from spdpose.detect.default import open_detector
-from spdpose.detect.onnx_segmenter import Segmenter
+from spdpose.detect.detection import Segmenter
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics

@@ -12,9 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from spdpose.detect.choice import DETECTORS
-from spdpose.detect.detection import Detection
+from spdpose.detect.detection import Detection, Segmenter
 from spdpose.detect.geometric import GeometricDetector, NoSupportPlane
-from spdpose.detect.onnx_segmenter import Segmenter
 from spdpose.detect.registry import open_segmenter
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
@@ -27,7 +26,7 @@ NO_PLANE_WARNING = ("no support plane (table) found in the depth, so the geometr
 class GeometricWithFallback:
     """The geometric detector; on a frame without a support plane, the bundled segmenter
     (opened on first need). Implements the
-    :class:`spdpose.detect.onnx_segmenter.Segmenter` protocol.
+    :class:`spdpose.detect.detection.Segmenter` protocol.
 
     Attributes:
         warnings: what the last :meth:`detect` has to tell (the fallback), for the result.

@@ -1,5 +1,6 @@
-"""Detections (category, score, box, mask) from files: an instance mask with a NOCS meta file or
-a labels JSON. Network segmenters produce the same :class:`Detection`.
+"""The :class:`Detection` every source gives (category, score, box, mask), the
+:class:`Segmenter` protocol every detector kind implements, and detections from files: an
+instance mask with a NOCS meta file or a labels JSON.
 """
 
 from __future__ import annotations
@@ -8,11 +9,13 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from spdpose.categories import CATEGORIES, category_of
 from spdpose.errors import InputError
+from spdpose.geometry.camera import Intrinsics
 from spdpose.io.json_input import read_json
 from spdpose.io.nocs_files import instance_ids, read_instance_mask, read_meta
 from spdpose.pipeline.preprocess import mask_bbox
@@ -174,3 +177,25 @@ def box_from_xyxy(box, height: int, width: int) -> tuple[int, int, int, int]:
     y1i, x1i = max(0, int(math.floor(y1))), max(0, int(math.floor(x1)))
     y2i, x2i = min(height, int(math.ceil(y2))), min(width, int(math.ceil(x2)))
     return y1i, x1i, max(y2i, y1i + 1), max(x2i, x1i + 1)
+
+
+class Segmenter(Protocol):
+    """What the pipeline needs of a detector: every kind provides it (the ONNX segmenters, the
+    RGB-D segmenter, the geometric detector).
+    """
+
+    needs_depth: bool
+    #: threshold used when the caller gives none (from the file's metadata, else
+    #: spdpose.detect.onnx_segmenter.DEFAULT_SCORE_THRESHOLD)
+    default_score_threshold: float
+
+    def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
+               score_threshold: float | None = None, max_objects: int | None = None,
+               intrinsics: Intrinsics | None = None) -> list[Detection]:
+        """Detections of one frame, best first (``intrinsics``: the camera, for segmenters
+        whose second stage measures the instances; ``score_threshold`` None: the file's own,
+        :attr:`default_score_threshold`).
+        """
+
+    def info(self) -> dict:
+        """Model identity for result documents."""

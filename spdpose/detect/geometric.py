@@ -338,7 +338,7 @@ def segment_of_mask(geo: SceneGeometry, mask: np.ndarray) -> Segment | None:
 class GeometricDetector:
     """Objects standing on the support plane, categorised by the instance classifier.
 
-    Implements the :class:`spdpose.detect.onnx_segmenter.Segmenter` protocol.
+    Implements the :class:`spdpose.detect.detection.Segmenter` protocol.
 
     Args:
         classifier: the instance classifier or its file; None: the bundled one

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
@@ -115,25 +114,5 @@ class OnnxSegmenter:
             dets.append(Detection(k + 1, category, float(scores[k]), mask,
                                   box_from_xyxy(boxes[k], h, w)))
         return keep_best(dets, score_threshold, max_objects)
-
-
-class Segmenter(Protocol):
-    """What the pipeline needs of a segmenter (both contracts provide it)."""
-
-    needs_depth: bool
-    #: threshold used when the caller gives none (from the file's metadata, else
-    #: DEFAULT_SCORE_THRESHOLD)
-    default_score_threshold: float
-
-    def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
-               score_threshold: float | None = None, max_objects: int | None = None,
-               intrinsics: Intrinsics | None = None) -> list[Detection]:
-        """Detections of one frame, best first (``intrinsics``: the camera, for segmenters
-        whose second stage measures the instances; ``score_threshold`` None: the file's own,
-        :attr:`default_score_threshold`).
-        """
-
-    def info(self) -> dict:
-        """Model identity for result documents."""
 
 

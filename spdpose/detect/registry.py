@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from spdpose.detect import rgbd
-from spdpose.detect.onnx_segmenter import SEGMENTER_KIND, OnnxSegmenter, Segmenter
+from spdpose.detect.detection import Segmenter
+from spdpose.detect.onnx_segmenter import SEGMENTER_KIND, OnnxSegmenter
 from spdpose.runtime.onnx_session import open_model
 
 

@@ -6,9 +6,9 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from spdpose.detect.detection import detections_from_files
+from spdpose.detect.detection import Segmenter, detections_from_files
 from spdpose.detect.files import load_detections
-from spdpose.detect.onnx_segmenter import DEFAULT_SCORE_THRESHOLD, Segmenter
+from spdpose.detect.onnx_segmenter import DEFAULT_SCORE_THRESHOLD
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
 from spdpose.io.nocs_files import companion_file, read_nocs_map

@@ -19,8 +19,7 @@ from spdpose import __version__
 from spdpose.categories import class_id, implausible_size
 from spdpose.detect.choice import DEFAULT_DETECTOR
 from spdpose.detect.default import open_detector
-from spdpose.detect.detection import Detection
-from spdpose.detect.onnx_segmenter import Segmenter
+from spdpose.detect.detection import Detection, Segmenter
 from spdpose.errors import InputError
 from spdpose.geometry.align import ransac_umeyama_many
 from spdpose.geometry.camera import Intrinsics, backproject
