@@ -83,7 +83,8 @@ class WorkConfig:
         seed: seed of every frame (the same for all, as separate ``predict`` runs would use).
         threads: onnxruntime intra-op threads per worker (0: onnxruntime's default).
         max_window: cap of the square crop window, px.
-        ply, ply_frame, overlay: which files besides the JSON to write.
+        ply, ply_frame, overlay, masks: which files besides the JSON to write (``masks``: the
+            detections' instance-id PNG, as ``predict --write-masks``).
         timings: record per-stage times (off: byte-identical JSON across runs).
         out_dir: output folder; None when the documents go to stdout and nothing is written.
         segmenter: instance segmenter ONNX path; with it, every frame's detections come from it
@@ -106,6 +107,7 @@ class WorkConfig:
     ply: bool = True
     ply_frame: str = "nocs"
     overlay: bool = False
+    masks: bool = False
     timings: bool = True
     out_dir: str | None = None
     segmenter: str | None = None

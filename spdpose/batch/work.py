@@ -55,7 +55,8 @@ class FrameWorker:
                           if config.segmenter is not None else None)
         self.options = OutputOptions(ply=config.ply and config.out_dir is not None,
                                      ply_frame=config.ply_frame,
-                                     overlay=config.overlay and config.out_dir is not None)
+                                     overlay=config.overlay and config.out_dir is not None,
+                                     masks=config.masks and config.out_dir is not None)
         self._fixed = fixed_intrinsics(config.intrinsics)
         self._beside: dict[str, tuple[Intrinsics, str]] = {}
         self._default_segmenter: Segmenter | None = None

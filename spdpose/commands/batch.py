@@ -98,6 +98,7 @@ def register(app: typer.Typer) -> None:
             False, "--nocs-maps", help="Align each frame's NNNN_coord.png instead of running a "
             "network (the NOCS baseline's last stage; a debugging aid)."),
         overlay: bool = common.OVERLAY_OPTION,
+        write_masks: bool = common.WRITE_MASKS_OPTION,
         ply: bool = common.PLY_OPTION,
         ply_frame: str = common.PLY_FRAME_OPTION,
         seed: int = typer.Option(0, "--seed", help="Seed of every frame (as predict's --seed)."),
@@ -155,6 +156,7 @@ def register(app: typer.Typer) -> None:
                 model=str(model) if model is not None else None, nocs_maps=nocs_maps,
                 intrinsics=spec, depth_scale=depth_scale, seed=seed, threads=threads,
                 max_window=max_window, ply=ply, ply_frame=ply_frame, overlay=overlay,
+                masks=write_masks,
                 timings=timings, out_dir=str(out_dir) if out_dir is not None else None,
                 segmenter=str(segmenter) if segmenter is not None else None, detector=detector,
                 score_threshold=score_threshold, max_objects=max_objects, device=device,

@@ -118,6 +118,9 @@ DETECTOR_OPTION = typer.Option(
     "detections: geometric (default: what stands on the table, no training; falls back to the "
     "segmenter when the depth shows no table) or segmenter (the bundled learnt RGB-D one).")
 OVERLAY_OPTION = typer.Option(False, "--overlay", help="Also write <stem>_overlay.png.")
+WRITE_MASKS_OPTION = typer.Option(
+    False, "--write-masks", help="Also write <stem>_mask.png: the detections' instance masks in "
+    "the NOCS convention (id in the red channel, 255 elsewhere), reusable with --masks.")
 PLY_OPTION = typer.Option(True, "--ply/--no-ply", help="Write PLY reconstructions.")
 PLY_FRAME_OPTION = typer.Option(
     "nocs", "--ply-frame", help="PLY frame: nocs (model frame) or camera (posed, m).")

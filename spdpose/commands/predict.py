@@ -87,10 +87,7 @@ def register(app: typer.Typer) -> None:
         output: str | None = typer.Option(
             None, "--output", "-o", help="Output folder, or '-' for the JSON document on stdout."),
         overlay: bool = common.OVERLAY_OPTION,
-        write_masks: bool = typer.Option(
-            False, "--write-masks", help="Also write <stem>_mask.png: the detections' instance "
-            "masks in the NOCS convention (id in the red channel, 255 elsewhere), reusable with "
-            "--masks."),
+        write_masks: bool = common.WRITE_MASKS_OPTION,
         ply: bool = common.PLY_OPTION,
         ply_frame: str = common.PLY_FRAME_OPTION,
         seed: int = typer.Option(0, "--seed", help="Seed of point sampling and RANSAC."),

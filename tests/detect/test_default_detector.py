@@ -141,3 +141,20 @@ def test_predict_writes_the_detections_masks(tmp_path):
                     labels, "-o", "-", "-q")
     assert again.exit_code == 0, again.stderr
     assert len(json.loads(again.stdout)["objects"]) == len(doc["objects"])
+
+
+def test_batch_writes_the_same_masks_as_predict(tmp_path):
+    depth, _ = render([Cylinder(-0.1, 0.0, 0.035, 0.12), Cylinder(0.15, 0.05, 0.04, 0.10)])
+    rgb, depth_png = write(tmp_path / "in", "0000", depth)
+    res = run_cli("predict", rgb, depth_png, "-o", tmp_path / "one", "-q", "--write-masks",
+                  "--no-ply")
+    assert res.exit_code == 0, res.stderr
+    res = run_cli("batch", tmp_path / "in", "-o", tmp_path / "many", "-q", "--write-masks",
+                  "--no-ply")
+    assert res.exit_code == 0, res.stderr
+    one = (tmp_path / "one" / "0000_mask.png").read_bytes()
+    assert (tmp_path / "many" / "0000_mask.png").read_bytes() == one
+    # without the option, batch writes none
+    res = run_cli("batch", tmp_path / "in", "-o", tmp_path / "plain", "-q", "--no-ply")
+    assert res.exit_code == 0, res.stderr
+    assert not (tmp_path / "plain" / "0000_mask.png").exists()
