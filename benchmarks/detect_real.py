@@ -51,6 +51,7 @@ from spdpose.io.nocs_files import read_instance_mask
 from spdpose.io.safe_pickle import load_pickle
 from spdpose.models import default_segmenter
 from spdpose.pipeline.predictor import Frame, load_frame
+from spdpose.pipeline.preprocess import mask_bbox
 
 ROOT = Path(__file__).resolve().parents[1]
 HAND_MASKS = ROOT / "tests" / "data" / "real275-cppf-demo"
@@ -67,12 +68,6 @@ def box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float
     return inter / area if area > 0 else 0.0
 
 
-def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
-    """(y1, x1, y2, x2) bounds of a non-empty mask, exclusive ends."""
-    ys, xs = np.nonzero(mask)
-    return int(ys.min()), int(xs.min()), int(ys.max()) + 1, int(xs.max()) + 1
-
-
 def overlap(det: Detection, mask: np.ndarray, valid: np.ndarray | None = None) -> float:
     """The larger of mask IoU and box IoU; with ``valid`` (H, W) bool, the mask IoU counts
     only those pixels (the real frames' true masks hold only pixels with depth, a detection's
@@ -81,8 +76,8 @@ def overlap(det: Detection, mask: np.ndarray, valid: np.ndarray | None = None) -
     dm = det.mask if valid is None else det.mask & valid
     union = int((dm | mask).sum())
     m = int((dm & mask).sum()) / union if union else 0.0
-    box = mask_box(dm) if dm.any() else det.bbox
-    return max(m, box_iou(det.bbox, mask_box(mask)), box_iou(box, mask_box(mask)))
+    box = mask_bbox(dm) if dm.any() else det.bbox
+    return max(m, box_iou(det.bbox, mask_bbox(mask)), box_iou(box, mask_bbox(mask)))
 
 
 def match(dets: list[Detection], truth: Truth, valid: np.ndarray | None = None
@@ -224,7 +219,7 @@ def categoriser_table(shared: Path, synth: Path | None) -> dict:
         for k, (cat, mask) in enumerate(truth, start=1):
             seg = segment_of_mask(geo, mask[::s.work_stride, ::s.work_stride])
             if seg is not None and mask.any():
-                dets.append(Detection(k, cat, 1.0, mask, mask_box(mask)))
+                dets.append(Detection(k, cat, 1.0, mask, mask_bbox(mask)))
                 segs.append(seg)
         if not dets:
             continue

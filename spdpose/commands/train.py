@@ -236,10 +236,10 @@ def register(app: typer.Typer) -> None:
             saved = _read_checkpoint(ckpt, "deformnet")
             _check_init_from(init_from, saved, ckpt)
             cfg, grown_from = checkpoint_network(saved)
-            if init_from is not None and "spdpose.network_config" in file_metadata(init_from):
-                # a grown network's file names its configuration: train that network
-                cfg = DeformNetConfig.from_dict(
-                    json.loads(file_metadata(init_from)["spdpose.network_config"]))
+            named = (file_metadata(init_from).get("spdpose.network_config")
+                     if init_from is not None else None)
+            if named is not None:  # a grown network's file names its configuration: train that
+                cfg = DeformNetConfig.from_dict(json.loads(named))
             say = _stamped_log(console, log)
 
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",

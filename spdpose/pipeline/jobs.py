@@ -14,7 +14,7 @@ from spdpose.geometry.camera import Intrinsics
 from spdpose.io.nocs_files import companion_file, read_nocs_map
 from spdpose.io.outputs import OutputOptions, render_outputs
 from spdpose.io.results import FrameResult
-from spdpose.pipeline.predictor import Predictor, load_frame
+from spdpose.pipeline.predictor import Predictor, load_frame, record_detector
 
 
 @dataclass(frozen=True)
@@ -130,9 +130,7 @@ def _predict_files(predictor: Predictor, files: FrameFiles, intrinsics: Intrinsi
     result = predictor.predict(frame, detections, seed=seed, nocs_map=coords,
                                inputs=files.record())
     if use_segmenter:
-        result.inputs["segmenter"] = {**segmenter.info(), "score_threshold": score_threshold}
-        # What the detector has to say about this frame (the geometric detector's fallback).
-        result.warnings.extend(getattr(segmenter, "warnings", []))
+        record_detector(result, segmenter, score_threshold)
     t3 = time.perf_counter()
     stages = {"read": 1e3 * (t1 - t0), "detect": 1e3 * (t2 - t1), **result.timings_ms,
               "total": 1e3 * (t3 - t0)}

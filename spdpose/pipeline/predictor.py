@@ -167,9 +167,7 @@ class Predictor:
             dets = self.detector.detect(frame.rgb, frame.depth.metres,
                                         intrinsics=frame.intrinsics)
             doc = self._predict(frame, dets, seed, nocs_map, inputs)
-            doc.inputs["segmenter"] = {**self.detector.info(), "score_threshold":
-                                       self.detector.default_score_threshold}
-            doc.warnings.extend(getattr(self.detector, "warnings", []))
+            record_detector(doc, self.detector, self.detector.default_score_threshold)
             return doc
 
     def _predict(self, frame: Frame, detections: list[Detection], seed: int,
@@ -286,6 +284,15 @@ class Predictor:
             else:
                 doc.objects.append(_fitted_object(det, n_points, next(fits), nocs_size, None))
         doc.timings_ms.update(fit=1e3 * (time.perf_counter() - t0))
+
+
+def record_detector(result: FrameResult, detector: Segmenter, score_threshold: float) -> None:
+    """Name the detector that gave a result's detections, with the threshold it used, in the
+    result's inputs, and add what it has to say about the frame (the geometric detector's
+    fallback) to the result's warnings.
+    """
+    result.inputs["segmenter"] = {**detector.info(), "score_threshold": score_threshold}
+    result.warnings.extend(getattr(detector, "warnings", []))
 
 
 def _apply_refinement(obj: ObjectResult, refinement) -> None:

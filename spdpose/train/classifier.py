@@ -199,22 +199,20 @@ def export_classifier(net: InstanceClassifierNet, out: Path, spec: ClassifierSpe
             "scenes (refines the RGB-D segmenter's categories)"}
     if training is not None:
         meta["spdpose.training"] = json.dumps(training)
-    trace = classifier_trace(spec)
-    trace.pop("example")
+    trace = classifier_trace(spec, rng)  # the check inputs are rng's next draws
     return max(export_verified(
-        net, out,
-        (rng.normal(0, 1, (2, 5, s, s)).astype(np.float32),
-         rng.uniform(0, 2, (2, 3)).astype(np.float32)),
+        net, out, trace.pop("example"),
         (rng.normal(0, 1, (3, 5, s, s)).astype(np.float32),
          rng.uniform(0, 2, (3, 3)).astype(np.float32)),
         **trace, metadata=meta))
 
 
-def classifier_trace(spec: ClassifierSpec) -> dict:
+def classifier_trace(spec: ClassifierSpec, rng: np.random.Generator | None = None) -> dict:
     """The trace arguments of the classifier's export (:func:`export_classifier` and
-    :func:`spdpose.train.init_from.load_onnx_weights` use the same).
+    :func:`spdpose.train.init_from.load_onnx_weights` use the same); the example is drawn from
+    ``rng`` (default: seeded with 0, as the export draws it).
     """
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(0) if rng is None else rng
     s = spec.crop_size
     batch = {0: "batch"}
     return {"example": (rng.normal(0, 1, (2, 5, s, s)).astype(np.float32),

@@ -72,7 +72,7 @@ def _probed(net: nn.Module, scales: set[int]) -> list[tuple[str, nn.Parameter]]:
     return [(n, p) for n, p in net.named_parameters() if id(p) not in scales]
 
 
-def _fill_indices(params: list[tuple[str, nn.Parameter]], shift: int) -> int:
+def _fill_indices(params: list[tuple[str, nn.Parameter]], shift: int) -> None:
     start = 1
     with torch.no_grad():
         for _, p in params:
@@ -80,7 +80,6 @@ def _fill_indices(params: list[tuple[str, nn.Parameter]], shift: int) -> int:
             p.copy_(torch.arange(start + shift, start + shift + n, dtype=torch.float64)
                     .reshape(p.shape).to(p.dtype))
             start += n
-    return start - 1
 
 
 def _initialisers(model: onnx.ModelProto) -> dict[str, np.ndarray]:
@@ -166,16 +165,18 @@ def load_onnx_weights(net: nn.Module, path: str | Path, trace: dict) -> InitRepo
             n = p.numel()
             p.copy_(torch.from_numpy(flat[start:start + n]).reshape(p.shape).to(p.dtype))
             start += n
-    return InitReport(path, total, _check_outputs(net, path, trace))
+    return InitReport(path, total, _check_outputs(net, shipped_model, path, trace))
 
 
-def _check_outputs(net: nn.Module, path: Path, trace: dict) -> float:
-    """The largest difference of ``net`` (eval) from onnxruntime running ``path``."""
+def _check_outputs(net: nn.Module, model: onnx.ModelProto, path: Path, trace: dict) -> float:
+    """The largest difference of ``net`` (eval) from onnxruntime running ``model`` (the file
+    ``path``, already loaded).
+    """
     net.eval()
     with torch.no_grad():
         ref = net(*(torch.from_numpy(a) for a in trace["example"]))
     ref = [t.numpy() for t in (ref if isinstance(ref, tuple | list) else (ref,))]
-    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
     got = sess.run(trace["output_names"],
                    dict(zip(trace["input_names"], trace["example"], strict=True)))
     worst = 0.0
