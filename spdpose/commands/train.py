@@ -53,18 +53,20 @@ _INIT_FROM = typer.Option(
     "model or an earlier export of the same network): fine-tuning without a .pt checkpoint.")
 
 
-def _check_init_from(init_from: Path | None, saved: dict | None, ckpt: Path) -> None:
-    """Refuse ``--init-from`` with a missing file or a checkpoint that a run already wrote,
-    before the training data is cut (after ``require_torch``: this reads the train package).
+def _check_init_from(init_from: Path | None, saved: dict | None, ckpt: Path) -> dict[str, str]:
+    """Refuse ``--init-from`` with a missing or unreadable file or a checkpoint that a run
+    already wrote, before the training data is cut (after ``require_torch``: this reads the
+    train package); returns the file's metadata (empty without ``--init-from``).
     """
-    from spdpose.train.init_from import resumed_problem
+    from spdpose.train.init_from import file_metadata, resumed_problem
 
     if init_from is None:
-        return
+        return {}
     if not init_from.is_file():
         raise InputError(init_from, "--init-from file not found")
     if saved is not None:
         raise InputError("--init-from", resumed_problem(ckpt, int(saved["state"]["step"])))
+    return file_metadata(init_from)
 
 
 @contextlib.contextmanager
@@ -219,7 +221,6 @@ def register(app: typer.Typer) -> None:
                 training_facts,
             )
             from spdpose.train.export import export_network, load_priors
-            from spdpose.train.init_from import file_metadata
             from spdpose.train.network import DeformNetConfig
 
             if steps < 1 or batch < 1 or train_points < 32:
@@ -234,10 +235,8 @@ def register(app: typer.Typer) -> None:
             # The network is the checkpoint's (a grown one: `spdpose train grow`), else the
             # light configuration.
             saved = _read_checkpoint(ckpt, "deformnet")
-            _check_init_from(init_from, saved, ckpt)
+            named = _check_init_from(init_from, saved, ckpt).get("spdpose.network_config")
             cfg, grown_from = checkpoint_network(saved)
-            named = (file_metadata(init_from).get("spdpose.network_config")
-                     if init_from is not None else None)
             if named is not None:  # a grown network's file names its configuration: train that
                 cfg = DeformNetConfig.from_dict(json.loads(named))
             say = _stamped_log(console, log)

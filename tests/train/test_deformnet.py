@@ -345,3 +345,15 @@ def test_init_from_starts_from_the_files_weights_and_refuses_a_resumed_run(tiny_
                   "--init-from", first)
     assert res.exit_code == 2
     assert "--init-from: starts a new run, but" in res.stderr and "1 steps on" in res.stderr
+
+
+def test_an_unreadable_init_from_file_is_refused_before_the_cut(tiny_scenes, tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not an onnx file")
+    res = run_cli("train", "deformnet", tiny_scenes, "--priors", "models/priors/priors_synth.npy",
+                  "-o", tmp_path / "out.onnx", "--steps", "1", "--cache", tmp_path / "c",
+                  "--init-from", bad)
+    assert res.exit_code == 2
+    assert res.stderr.strip().splitlines() == [res.stderr.strip()]  # one line
+    assert str(bad) in res.stderr and "cannot read the ONNX file" in res.stderr
+    assert not (tmp_path / "c").exists() and not (tmp_path / "out.onnx").exists()
