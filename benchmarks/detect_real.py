@@ -14,8 +14,9 @@ Real frames (``--shared``/real):
 
 An object is found when a detection of its category has mask or box IoU >= 0.5 with it (each
 detection matched at most once, greedily by IoU); a detection matching no object is false. Both
-real frames' true masks hold only pixels with depth (drawn on the depth; derived from it), so on
-real frames a detection's mask and box count its pixels with depth too (the larger IoU wins).
+real frames are scored on the pixels with depth only: the true masks (the hand masks are drawn
+on the colour image, the scene5 ones derived from the depth) and a detection's mask and box
+count only those pixels (the larger IoU wins).
 
 Synthetic frames (``--synth``, a folder written by ``spdpose synth scenes``; e.g. ``--frames 60
 --seed 97``): recall of the objects standing on the table (not tipped over), with and without
@@ -109,7 +110,8 @@ def real_frames(shared: Path) -> Iterator[tuple[str, Frame, Truth]]:
     frame = load_frame(cppf / "0000_color.png", cppf / "0000_depth.png", preset("real275"))
     dets = detections_from_files(HAND_MASKS / "0000_mask.png", (frame.height, frame.width),
                                  labels_path=HAND_MASKS / "0000_labels.json")
-    yield "real275-cppf-demo", frame, [(d.category, d.mask) for d in dets]
+    seen = frame.depth.metres > 0
+    yield "real275-cppf-demo", frame, [(d.category, d.mask & seen) for d in dets]
     s5 = real / "real275-scene5-0001"
     frame = load_frame(s5 / "0001_color.png", s5 / "0001_depth.png", preset("real275"))
     label = load_pickle(s5 / "0001_label.pkl")

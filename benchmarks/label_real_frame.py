@@ -3,14 +3,20 @@
     python benchmarks/label_real_frame.py ../shared/data/real/real275-cppf-demo \
         tests/data/real275-cppf-demo [--preview preview.png]
 
-The frame has no annotation. Each object got a box drawn by eye on the colour image (below) and
-a category; inside its box, an object is the depth points more than 8 mm above the table plane,
-off the wall planes, and in the largest Euclidean cluster (Open3D DBSCAN; 7 mm for the bowls,
-whose rims touch the table's black back edge, else 12 mm). Objects are labelled front to back,
-so the mug in front of the laptop keeps its pixels. The result was checked by eye on the
-preview and is committed as ``0000_mask.png`` (instance id in the red channel, NOCS
-convention) and ``0000_labels.json``. Depth holes (the laptop's black keys, the table) stay out of
-the masks: they have no points.
+The frame has no annotation. The masks are drawn on the colour image only, so that they owe
+nothing to the depth or to the detector they judge:
+
+- the laptop and the can, whose outlines fade into the dark table or the white wall, are
+  polygons whose corners were read by eye off enlarged crops of the frame;
+- the bowls and the mugs, bright against the black table, are OpenCV GrabCut's foreground in a
+  box drawn by eye (the front mug's white handle, which GrabCut loses against its own dark
+  hole, is a polygon marked as certain foreground, the hole as certain background).
+
+Objects are labelled front to back, so the mug in front of the laptop keeps its pixels. The
+masks hold every pixel of the object, with or without depth; scoring a detector counts only
+pixels with depth on both sides (``benchmarks/detect_real.py``). The result was checked by eye
+on the preview and is committed as ``0000_mask.png`` (instance id in the red channel, NOCS
+convention) and ``0000_labels.json``.
 """
 
 from __future__ import annotations
@@ -21,36 +27,48 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import open3d as o3d
 
-from spdpose.geometry.camera import backproject, preset
-from spdpose.io.images import read_depth
-
-#: id, category, box (x1, y1, x2, y2) px drawn by eye; labelled in this order.
+#: id, category, how: ("poly", corners (x, y)) or ("grabcut", box (x1, y1, x2, y2)); in
+#: labelling order (front to back).
 OBJECTS = [
-    (2, "mug", (124, 265, 204, 354)),
-    (3, "bowl", (288, 192, 367, 245)),
-    (4, "bowl", (369, 201, 442, 249)),
-    (5, "mug", (435, 190, 505, 248)),
-    (6, "can", (376, 113, 409, 184)),
-    (1, "laptop", (90, 118, 312, 335)),
+    (2, "mug", ("grabcut", (122, 262, 206, 356))),
+    (3, "bowl", ("grabcut", (287, 185, 368, 245))),
+    (4, "bowl", ("grabcut", (368, 195, 442, 249))),
+    (5, "mug", ("grabcut", (436, 187, 506, 248))),
+    (6, "can", ("poly", [(381, 116), (405, 115), (406, 122), (406, 178), (401, 182),
+                         (383, 182), (378, 178), (378, 125)])),
+    (1, "laptop", ("poly", [(93, 133), (253, 120), (274, 222), (307, 283), (307, 292),
+                            (118, 318), (108, 300), (107, 245)])),
 ]
 
+#: Certain foreground / background hints per GrabCut object: polygons (x, y).
+HINTS = {
+    2: {"fg": [[(185, 275), (195, 277), (199, 283), (201, 300), (200, 311), (195, 317),
+                (187, 319), (185, 313)]],
+        "bg": [[(186, 282), (192, 283), (194, 290), (194, 308), (190, 311), (186, 311)]]},
+}
 
-def _planes(points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-    """The table (the largest plane with a near-vertical normal) and the walls (large planes
-    facing the camera), each as (a, b, c, d)."""
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    table, walls = None, []
-    for _ in range(4):
-        plane, inliers = cloud.segment_plane(0.01, 3, 500)
-        plane = np.asarray(plane)
-        if abs(plane[1]) > 0.7 and table is None:
-            table = plane if plane[1] < 0 else -plane  # up = camera -y
-        elif abs(plane[1]) < 0.5 and len(inliers) > 20000:
-            walls.append(plane)
-        cloud = cloud.select_by_index(inliers, invert=True)
-    return table, walls
+
+def polygon_mask(shape: tuple[int, int], corners: list[tuple[int, int]]) -> np.ndarray:
+    """(H, W) bool: the filled polygon."""
+    out = np.zeros(shape, np.uint8)
+    cv2.fillPoly(out, [np.array(corners, np.int32)], 1)
+    return out > 0
+
+
+def grabcut_mask(bgr: np.ndarray, box: tuple[int, int, int, int], hints: dict) -> np.ndarray:
+    """(H, W) bool: the largest connected piece of GrabCut's foreground in ``box``."""
+    x1, y1, x2, y2 = box
+    state = np.full(bgr.shape[:2], cv2.GC_BGD, np.uint8)
+    state[y1:y2, x1:x2] = cv2.GC_PR_FGD
+    for key, value in (("fg", cv2.GC_FGD), ("bg", cv2.GC_BGD)):
+        for poly in hints.get(key, []):
+            state[polygon_mask(state.shape, poly)] = value
+    bg, fg = np.zeros((1, 65)), np.zeros((1, 65))
+    cv2.grabCut(bgr, state, None, bg, fg, 8, cv2.GC_INIT_WITH_MASK)
+    sel = ((state == cv2.GC_FGD) | (state == cv2.GC_PR_FGD)).astype(np.uint8)
+    _, pieces = cv2.connectedComponents(sel)
+    return pieces == np.bincount(pieces[sel > 0]).argmax()
 
 
 def main() -> None:  # noqa: D103
@@ -59,30 +77,19 @@ def main() -> None:  # noqa: D103
     ap.add_argument("out_dir", type=Path)
     ap.add_argument("--preview", type=Path)
     args = ap.parse_args()
-    o3d.utility.random.seed(0)
-    depth = read_depth(args.frame_dir / "0000_depth.png", 1000.0).metres
-    intr = preset("real275")
-    rows, cols = np.nonzero(depth > 0)
-    points = backproject(depth, intr, rows, cols).astype(np.float64)
-    table, walls = _planes(points)
-    height = np.full(depth.shape, -1.0)
-    h = points @ table[:3] + table[3]
-    for wall in walls:
-        h[np.abs(points @ wall[:3] + wall[3]) < 0.02] = -1.0
-    height[rows, cols] = h
-    label = np.zeros(depth.shape, np.uint8)
-    for iid, category, (x1, y1, x2, y2) in OBJECTS:
-        box = np.zeros(depth.shape, bool)
-        box[y1:y2, x1:x2] = True
-        r, c = np.nonzero(box & (height > 0.008) & (label == 0))
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-            backproject(depth, intr, r, c).astype(np.float64)))
-        clusters = np.asarray(cloud.cluster_dbscan(0.007 if category == "bowl" else 0.012, 8))
-        keep = clusters == np.bincount(clusters[clusters >= 0]).argmax()
-        label[r[keep], c[keep]] = iid
-        print(iid, category, int(keep.sum()), "px")
+    bgr = cv2.imread(str(args.frame_dir / "0000_color.png"))
+    cv2.setRNGSeed(0)
+    label = np.zeros(bgr.shape[:2], np.uint8)
+    for iid, category, (how, where) in OBJECTS:
+        if how == "poly":
+            mask = polygon_mask(label.shape, where)
+        else:
+            mask = grabcut_mask(bgr, where, HINTS.get(iid, {}))
+        mask &= label == 0
+        label[mask] = iid
+        print(iid, category, int(mask.sum()), "px")
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    red = np.zeros((*depth.shape, 3), np.uint8)
+    red = np.zeros((*label.shape, 3), np.uint8)
     red[..., 2] = label  # OpenCV writes BGR: the id lands in the red channel
     cv2.imwrite(str(args.out_dir / "0000_mask.png"), red)
     labels = {str(i): c for i, c, _ in sorted(OBJECTS)}
@@ -90,9 +97,13 @@ def main() -> None:  # noqa: D103
     if args.preview:
         colours = np.array([[0, 0, 0], [255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 0],
                             [255, 0, 255], [0, 255, 255]], np.uint8)
-        bgr = cv2.imread(str(args.frame_dir / "0000_color.png"))
-        mix = np.where(label[..., None] > 0, 0.4 * bgr + 0.6 * colours[label], bgr)
-        cv2.imwrite(str(args.preview), mix.astype(np.uint8))
+        mix = np.where(label[..., None] > 0, 0.5 * bgr + 0.5 * colours[label], bgr)
+        mix = mix.astype(np.uint8)
+        for iid in range(1, 7):
+            outline, _ = cv2.findContours((label == iid).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                          cv2.CHAIN_APPROX_NONE)
+            cv2.drawContours(mix, outline, -1, (0, 0, 255), 1)
+        cv2.imwrite(str(args.preview), mix)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ from spdpose.categories import CATEGORIES
 from spdpose.detect.categorise import categorise, classifier_probabilities, size_likelihoods
 from spdpose.detect.classifier import InstanceClassifier, load_classifier
 from spdpose.detect.detection import Detection
+from spdpose.detect.footprint import FootprintSettings, footprint_parts
 from spdpose.detect.laptop import is_lid, with_keyboard
 from spdpose.detect.planes import find_planes, support_and_walls
 from spdpose.detect.segments import (
@@ -48,6 +49,7 @@ from spdpose.detect.segments import (
     pixel_points,
     plane_basis,
     segments_of,
+    subset,
 )
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
@@ -98,6 +100,8 @@ class GeometricSettings:
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
+        footprint: how a segment is split into the objects its footprint on the table
+            shows (:mod:`spdpose.detect.footprint`).
         categoriser: ``size`` (the classifier's probability times the size likelihood,
             :mod:`spdpose.detect.categorise`) or ``classifier`` (its probability alone).
         seed: RANSAC's seed.
@@ -129,6 +133,7 @@ class GeometricSettings:
     grow_px: int = 2
     keyboard_min_m: float = 0.004
     categoriser: str = "size"
+    footprint: FootprintSettings = FootprintSettings()
     seed: int = 0
 
 
@@ -205,14 +210,16 @@ def not_an_object(seg: Segment, geo: SceneGeometry, s: GeometricSettings) -> str
     return not_a_piece(seg, s)
 
 
-def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_px: int
-                  ) -> np.ndarray:
+def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_px: int,
+                  free: np.ndarray | None = None) -> np.ndarray:
     """A segment's pixels grown ``grow_px`` steps over the candidate pixels beside it (those a
-    depth edge cut off) and over the depth holes inside its outline (a black keyboard, a glossy
-    rim).
+    depth edge cut off) and filled inside its outline (the convex hull of its pixels) with the
+    depth holes (a black keyboard, a glossy rim) and the ``free`` pixels.
 
     Args:
         candidate, valid: (H, W) bool.
+        free: (H, W) bool, pixels no other object claims that may fill the outline: a bowl's
+            inside cut off at its rim, the object's foot below the candidates' lowest height.
 
     Returns:
         (H, W) bool.
@@ -225,7 +232,8 @@ def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_p
     if contours:
         hull = np.zeros_like(m)
         cv2.fillPoly(hull, [cv2.convexHull(np.concatenate(contours))], 1)
-        m = np.where(~valid & (hull > 0), 1, m)
+        fill = ~valid if free is None else ~valid | free
+        m = np.where(fill & (hull > 0), 1, m)
     return m.astype(bool)
 
 
@@ -261,6 +269,19 @@ def split_wide(seg: Segment, geo: SceneGeometry, s: GeometricSettings,
     return out
 
 
+def split_footprint(seg: Segment, s: GeometricSettings) -> list[Segment]:
+    """A segment as the objects its footprint on the table shows
+    (:func:`spdpose.detect.footprint.footprint_parts`): two bowls side by side, a mug behind a
+    bowl; the segment itself when it shows one (or when it is too tall or wide to be objects).
+    """
+    if len(seg.points) < s.min_points or seg.top > s.max_top_m or seg.diam > s.max_width_m:
+        return [seg]
+    parts = footprint_parts(seg.xy, s.footprint)
+    if parts.max() == 0:
+        return [seg]
+    return [subset(seg, parts == k) for k in range(int(parts.max()) + 1) if (parts == k).any()]
+
+
 def segments_on_support(geo: SceneGeometry, s: GeometricSettings
                         ) -> tuple[list[Segment], list[tuple[Segment, str]]]:
     """The object segments of a frame and the rejected ones with the reason."""
@@ -269,6 +290,7 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
     wide = [g for g in segs if g.diam > s.max_width_m and g.top <= s.max_top_m]
     for seg in wide:
         segs.extend(split_wide(seg, geo, s))
+    segs = [part for seg in segs for part in split_footprint(seg, s)]
     rejected: list[tuple[Segment, str]] = []
     pieces = []
     for seg in segs:
@@ -394,8 +416,15 @@ class GeometricDetector:
         kept, rejected = segments_on_support(geo, s)
         self.last = {"support": geo.support, "walls": geo.walls, "rejected": rejected}
         out = []
+        claimed = np.zeros(geo.valid.shape, bool)
+        for seg in kept:
+            claimed |= seg.mask
+        # What may fill an outline: candidates no object took (cut off at a depth edge) and
+        # the objects' feet, the points under the candidates' lowest height.
+        low = geo.valid & (geo.heights > -s.plane_distance_m) & (geo.heights < s.min_height_m)
+        free = (geo.candidate | low) & ~claimed
         for seg in sorted(kept, key=lambda g: -len(g.pixels)):
-            mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px)
+            mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px, free)
             if st > 1:
                 mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
                                   interpolation=cv2.INTER_NEAREST).astype(bool)

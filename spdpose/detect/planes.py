@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 
 @dataclass(frozen=True)
@@ -63,18 +62,51 @@ def refit(points: np.ndarray, normal: np.ndarray, offset: float, distance_m: flo
     return oriented(n, -float(n @ centre))
 
 
+def ransac_plane(points: np.ndarray, distance_m: float, iterations: int,
+                 rng: np.random.Generator) -> tuple[np.ndarray, float, np.ndarray]:
+    """The plane through three of the points that has the most points within ``distance_m``.
+
+    Open3D's ``segment_plane`` does the same but draws its samples on several threads, so
+    that its planes, and the detector's objects with them, change from run to run; these
+    draws come from ``rng`` alone, and all candidate planes are scored in one product.
+
+    Args:
+        points: (N, 3) float64, m (N >= 3).
+
+    Returns:
+        The unit normal (3,), the offset (m) and the inliers' indices.
+    """
+    n = len(points)
+    picks = np.sort(rng.integers(0, n, size=(iterations, 3)), axis=1)
+    a, b, c = points[picks[:, 0]], points[picks[:, 1]], points[picks[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-12
+    if not ok.any():
+        return np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(0, np.int64)
+    normals = normals[ok] / norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    counts = np.zeros(len(normals), np.int64)
+    for start in range(0, n, 4096):  # bounded memory: (iterations, 4096) distances at a time
+        chunk = points[start:start + 4096]
+        counts += (np.abs(chunk @ normals.T + offsets) < distance_m).sum(axis=0)
+    best = int(np.argmax(counts))
+    inliers = np.flatnonzero(np.abs(points @ normals[best] + offsets[best]) < distance_m)
+    return normals[best], float(offsets[best]), inliers
+
+
 def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 0.012,
                 min_fraction: float = 0.04, iterations: int = 400, seed: int = 0
                 ) -> list[ScenePlane]:
-    """Large planes of a point cloud, largest first (Open3D ``segment_plane``, repeated on what
-    the planes found so far leave).
+    """Large planes of a point cloud, largest first (RANSAC, :func:`ransac_plane`, repeated on
+    what the planes found so far leave).
 
     Args:
         points: (N, 3) float, metres, camera frame (a sample of the frame's depth points).
         max_planes: most planes taken.
         distance_m: RANSAC inlier distance, m.
         min_fraction: a plane needs at least this fraction of ``points`` as inliers.
-        seed: Open3D's RANSAC seed (Open3D keeps it in its own global generator).
+        seed: RANSAC's seed: the same points and seed give the same planes.
 
     Returns:
         The planes, each refitted by least squares to its inliers.
@@ -82,18 +114,17 @@ def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 
     pts = np.asarray(points, np.float64)
     if len(pts) < 3:
         return []
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    o3d.utility.random.seed(seed)
+    rng = np.random.default_rng(seed)
     keep = np.arange(len(pts))
     planes: list[ScenePlane] = []
     min_inliers = max(3, int(min_fraction * len(pts)))
     for _ in range(max_planes):
         if len(keep) < min_inliers:
             break
-        model, inliers = cloud.select_by_index(keep).segment_plane(distance_m, 3, iterations)
+        model_normal, model_offset, inliers = ransac_plane(pts[keep], distance_m, iterations, rng)
         if len(inliers) < min_inliers:
             break
-        normal, offset = oriented(model[:3], model[3])
+        normal, offset = oriented(model_normal, model_offset)
         normal, offset = refit(pts[keep], normal, offset, distance_m)
         sel = pts[keep[inliers]]
         extent = float(np.max(np.percentile(sel, 98, axis=0) - np.percentile(sel, 2, axis=0)))

@@ -276,6 +276,12 @@ def join(a: Segment, b: Segment) -> Segment:
                    np.concatenate([a.xy, b.xy]), holes=np.concatenate([a.holes, b.holes]))
 
 
+def subset(seg: Segment, keep: np.ndarray) -> Segment:
+    """The segment's points where ``keep`` (N,) bool is set."""
+    return Segment(seg.pixels[keep], seg.shape, seg.points[keep], seg.heights[keep],
+                   seg.xy[keep])
+
+
 def gap(a: Segment, b: Segment, max_points: int = 800) -> float:
     """Smallest 3D distance between the two segments' points (each evenly subsampled to at
     most ``max_points``), m.
