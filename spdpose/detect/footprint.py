@@ -162,7 +162,9 @@ def circle_through(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndar
 
 def rim_circles(xy: np.ndarray, s: FootprintSettings) -> list[tuple[np.ndarray, float]]:
     """The rims in a footprint: circles fitted one after the other (RANSAC), each taking its
-    points off before the next, while one covers ``min_arc_deg`` of its rim.
+    points off before the next, while the circle with the most points on it is a rim: it
+    covers ``min_arc_deg`` of its rim and is hollow (fewer points well inside it than on it;
+    a keyboard's or a box's filled footprint has no rim).
 
     Returns:
         (centre (2,), radius m) per rim, most points first.
@@ -176,17 +178,23 @@ def rim_circles(xy: np.ndarray, s: FootprintSettings) -> list[tuple[np.ndarray, 
         ok = np.flatnonzero((radii >= s.radius_m[0]) & (radii <= s.radius_m[1]))
         if len(ok) == 0:
             break
-        dist = np.linalg.norm(left[:, None, :] - centres[ok][None], axis=2)
+        offset = left[:, None, :] - centres[ok][None]
+        dist = np.linalg.norm(offset, axis=2)
         on = np.abs(dist - radii[ok]) < s.rim_m
-        best = int(np.argmax(on.sum(axis=0)))
-        rim = on[:, best]
-        if rim.sum() < s.min_rim_points:
+        within = (dist < radii[ok] - 2 * s.rim_m).sum(axis=0)
+        sector = np.floor((np.degrees(np.arctan2(offset[..., 1], offset[..., 0])) + 180.0)
+                          / 10.0).astype(int) % 36
+        column = np.broadcast_to(np.arange(len(ok)), on.shape)
+        seen = np.zeros((len(ok), 36), bool)
+        seen[column[on], sector[on]] = True
+        count = on.sum(axis=0)
+        # The circle with the most points on it must be a rim; when it is not, the footprint
+        # shows no more rims (trying weaker circles parts single objects).
+        best = int(np.argmax(count))
+        if (count[best] < s.min_rim_points or within[best] > count[best] // 2
+                or seen[best].sum() * 10.0 < s.min_arc_deg):
             break
         centre, radius = centres[ok[best]], float(radii[ok[best]])
-        angle = np.degrees(np.arctan2(*(left[rim] - centre).T[::-1]))
-        covered = np.unique(np.floor(angle / 10.0)).size * 10.0
-        if covered < s.min_arc_deg:
-            break
         out.append((centre, radius))
         left = left[dist[:, best] > radius + s.rim_m]
     return out

@@ -231,6 +231,23 @@ def test_walls_are_not_support():
     assert not geo_points.candidate.any()  # the wall's foot is not an object
 
 
+def test_find_planes_known_plane_and_repeatable():
+    # A table 0.7 m below the camera, tilted 30 degrees towards it, with 3 mm noise and 30 %
+    # clutter: the plane comes back within a degree and 5 mm, the same on every run.
+    rng = np.random.default_rng(3)
+    normal = np.array([0.0, -np.cos(np.radians(30.0)), -np.sin(np.radians(30.0))])
+    a = np.cross(normal, [1.0, 0.0, 0.0])
+    b = np.cross(normal, a)
+    uv = rng.uniform(-0.6, 0.6, (3000, 2))
+    table = -0.7 * normal + uv[:, :1] * a + uv[:, 1:] * b + rng.normal(0, 0.003, (3000, 1)) * normal
+    clutter = rng.uniform([-0.5, -0.5, 0.5], [0.5, 0.5, 1.5], (1300, 3))
+    pts = np.concatenate([table, clutter])
+    first, again = find_planes(pts, max_planes=1, seed=5), find_planes(pts, max_planes=1, seed=5)
+    assert np.array_equal(first[0].normal, again[0].normal)
+    assert np.degrees(np.arccos(min(1.0, abs(first[0].normal @ normal)))) < 1.0
+    assert abs(first[0].offset - 0.7) < 0.005
+
+
 def test_find_planes_largest_first():
     depth, _ = render([], wall_z=0.3)
     valid = depth > 0
@@ -336,10 +353,9 @@ def test_real_frame_detections(detector):
     right = 0
     for t in truth:
         right += any(d.category == t.category and iou(d.mask, t.mask) >= 0.5 for d in dets)
-    # Measured 2 of 6 (laptop with its keyboard, the front mug) and no false object: a
-    # regression guard, not the target (5 of 6).
-    assert right >= 2
-    assert len(dets) <= 6
+    # Measured 5 of 6 (the can is taken for a bottle) and no false object.
+    assert right >= 5
+    assert len(dets) <= 7
 
 
 def test_scene5_frame_detections(detector):
