@@ -218,8 +218,8 @@ def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_p
 
     Args:
         candidate, valid: (H, W) bool.
-        free: (H, W) bool, pixels no other object claims that may fill the outline: a bowl's
-            inside cut off at its rim, the object's foot below the candidates' lowest height.
+        free: (H, W) bool, pixels no other object claims that may fill the outline (a bowl's
+            inside cut off at its rim).
 
     Returns:
         (H, W) bool.
@@ -419,10 +419,10 @@ class GeometricDetector:
         claimed = np.zeros(geo.valid.shape, bool)
         for seg in kept:
             claimed |= seg.mask
-        # What may fill an outline: candidates no object took (cut off at a depth edge) and
-        # the objects' feet, the points under the candidates' lowest height.
-        low = geo.valid & (geo.heights > -s.plane_distance_m) & (geo.heights < s.min_height_m)
-        free = (geo.candidate | low) & ~claimed
+        # What may fill an outline: candidates no object took (a bowl's inside cut off at its
+        # rim). Table pixels do not: inside a mug's handle or around a camera's lens they
+        # put the table into the object's points and cost pose accuracy on held-out frames.
+        free = geo.candidate & ~claimed
         for seg in sorted(kept, key=lambda g: -len(g.pixels)):
             mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px, free)
             if st > 1:
