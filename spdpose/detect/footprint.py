@@ -47,8 +47,8 @@ class FootprintSettings:
     radius_m: tuple[float, float] = (0.025, 0.14)
     min_arc_deg: float = 150.0
     min_rim_points: int = 40
-    circle_iterations: int = 300
-    max_fit_points: int = 400
+    circle_iterations: int = 150
+    max_fit_points: int = 200
     seed: int = 0
 
 
