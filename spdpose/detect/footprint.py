@@ -4,9 +4,11 @@ Seen from above, the points of an object standing on a table fall inside its foo
 bowl's rim and inner wall make a ring, a mug's a ring with its handle, a laptop's keyboard a
 rectangle. Two objects side by side, or one behind the other, touch in the image but their
 footprints touch at most at a point. On a grid over the table plane the occupied cells, with
-the holes of the rings filled, are one blob per object joined by thin necks; the cells far
-from the blob's edge (the distance transform's cores) are one core per object, and each point
-goes to the core nearest its cell.
+the holes of the rings filled, are one blob per object joined by thin necks: each object is a
+prominent maximum of the distance to the blob's edge (:func:`footprint_peaks`). Rings left open
+(the back of a rim lost) do not fill; their circles are fitted instead (:func:`rim_circles`).
+Either way each object is a disc, and each point goes to the disc it lies deepest in
+(:func:`nearest_disc`).
 """
 
 from __future__ import annotations
@@ -112,9 +114,8 @@ def footprint_peaks(depth_in: np.ndarray, s: FootprintSettings) -> list[tuple[in
 def footprint_parts(xy: np.ndarray, s: FootprintSettings = FootprintSettings()) -> np.ndarray:
     """Which object each point of a group belongs to, from the group's footprint.
 
-    Each point goes to the maximum whose disc (centre the maximum's cell, radius its depth
-    inside the edge) its cell is nearest to the rim of, or inside the deepest of: two touching
-    discs of different sizes part where they touch.
+    Each maximum is a disc (centre its cell, radius its depth inside the edge), each fitted
+    rim too; each point goes to its :func:`nearest_disc`.
 
     Args:
         xy: (N, 2) float, the points' coordinates on the table plane, m.
@@ -129,19 +130,25 @@ def footprint_parts(xy: np.ndarray, s: FootprintSettings = FootprintSettings()) 
     peaks = footprint_peaks(depth_in, s)
     if len(peaks) >= 2:
         centres = np.array([(c, r) for r, c, _ in peaks], float) * s.cell_m
-        radii = np.array([d for _, _, d in peaks])
-        power = np.linalg.norm((ij * s.cell_m)[:, None, :] - centres[None], axis=2) - radii
-        return np.argmin(power, axis=1)
+        return nearest_disc(ij * s.cell_m, centres, np.array([d for _, _, d in peaks]))
     # Two objects side by side, each at least 2 min_core_m wide, span twice that.
     if np.ptp(xy, axis=0).max() < 4 * s.min_core_m:
         return np.zeros(len(xy), int)
     circles = rim_circles(xy[:: max(1, len(xy) // s.max_fit_points)], s)
     if len(circles) < 2:
         return np.zeros(len(xy), int)
-    centres = np.array([c for c, _ in circles])
-    radii = np.array([r for _, r in circles])
-    power = np.linalg.norm(xy[:, None, :] - centres[None], axis=2) - radii
-    return np.argmin(power, axis=1)
+    return nearest_disc(xy, np.array([c for c, _ in circles]), np.array([r for _, r in circles]))
+
+
+def nearest_disc(xy: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(N,) index of the disc each point lies deepest in (or nearest to, outside all): the
+    smallest distance to a centre minus that disc's radius, so that touching discs of
+    different sizes part where they touch.
+
+    Args:
+        xy: (N, 2) m; centres: (K, 2) m; radii: (K,) m.
+    """
+    return np.argmin(np.linalg.norm(xy[:, None, :] - centres[None], axis=2) - radii, axis=1)
 
 
 def circle_through(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

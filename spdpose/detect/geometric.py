@@ -211,7 +211,7 @@ def not_an_object(seg: Segment, geo: SceneGeometry, s: GeometricSettings) -> str
 
 
 def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_px: int,
-                  free: np.ndarray | None = None) -> np.ndarray:
+                  free: np.ndarray) -> np.ndarray:
     """A segment's pixels grown ``grow_px`` steps over the candidate pixels beside it (those a
     depth edge cut off) and filled inside its outline (the convex hull of its pixels) with the
     depth holes (a black keyboard, a glossy rim) and the ``free`` pixels.
@@ -232,8 +232,7 @@ def instance_mask(seg: Segment, candidate: np.ndarray, valid: np.ndarray, grow_p
     if contours:
         hull = np.zeros_like(m)
         cv2.fillPoly(hull, [cv2.convexHull(np.concatenate(contours))], 1)
-        fill = ~valid if free is None else ~valid | free
-        m = np.where(fill & (hull > 0), 1, m)
+        m = np.where((~valid | free) & (hull > 0), 1, m)
     return m.astype(bool)
 
 
