@@ -185,21 +185,18 @@ def rim_circles(xy: np.ndarray, s: FootprintSettings) -> list[tuple[np.ndarray, 
         ok = np.flatnonzero((radii >= s.radius_m[0]) & (radii <= s.radius_m[1]))
         if len(ok) == 0:
             break
-        offset = left[:, None, :] - centres[ok][None]
-        dist = np.linalg.norm(offset, axis=2)
-        on = np.abs(dist - radii[ok]) < s.rim_m
-        within = (dist < radii[ok] - 2 * s.rim_m).sum(axis=0)
-        sector = np.floor((np.degrees(np.arctan2(offset[..., 1], offset[..., 0])) + 180.0)
-                          / 10.0).astype(int) % 36
-        column = np.broadcast_to(np.arange(len(ok)), on.shape)
-        seen = np.zeros((len(ok), 36), bool)
-        seen[column[on], sector[on]] = True
-        count = on.sum(axis=0)
+        dist = np.linalg.norm(left[:, None, :] - centres[ok][None], axis=2)
+        count = (np.abs(dist - radii[ok]) < s.rim_m).sum(axis=0)
         # The circle with the most points on it must be a rim; when it is not, the footprint
         # shows no more rims (trying weaker circles parts single objects).
         best = int(np.argmax(count))
-        if (count[best] < s.min_rim_points or within[best] > count[best] // 2
-                or seen[best].sum() * 10.0 < s.min_arc_deg):
+        d, r = dist[:, best], radii[ok[best]]
+        on = np.abs(d - r) < s.rim_m
+        offset = left[on] - centres[ok[best]]
+        sectors = np.unique(np.floor((np.degrees(np.arctan2(offset[:, 1], offset[:, 0])) + 180.0)
+                                     / 10.0).astype(int) % 36)
+        if (count[best] < s.min_rim_points or (d < r - 2 * s.rim_m).sum() > count[best] // 2
+                or len(sectors) * 10.0 < s.min_arc_deg):
             break
         centre, radius = centres[ok[best]], float(radii[ok[best]])
         out.append((centre, radius))

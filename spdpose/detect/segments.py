@@ -181,6 +181,30 @@ def grid_clusters(depth_m: np.ndarray, pixels: np.ndarray, *, relative: float,
     return lab.astype(np.int32)
 
 
+def percentiles(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile(values, qs, axis=0)`` (its linear method, to the bit) from one
+    partition: the detector takes thousands of percentiles of small arrays per frame, where
+    ``np.percentile``'s own overhead is most of the cost.
+
+    Args:
+        values: (N, ...) float, N >= 1.
+
+    Returns:
+        (len(qs), ...) float64 where ``values`` is float64, else like numpy's.
+    """
+    v = np.asarray(values)
+    n = v.shape[0]
+    virtual = np.asarray(qs, np.float64) / 100 * (n - 1)
+    prev = np.floor(virtual).astype(np.intp)
+    nxt = np.minimum(prev + 1, n - 1)
+    part = np.partition(v, np.unique(np.concatenate(([0, n - 1], prev, nxt))), axis=0)
+    a, b = part[prev], part[nxt]
+    t = (virtual - prev).reshape((-1,) + (1,) * (v.ndim - 1))
+    d = b - a
+    # numpy's lerp: from the nearer end, so that t = 1 gives b exactly.
+    return np.where(t >= 0.5, b - d * (1 - t), a + d * t)
+
+
 def diameter(xy: np.ndarray) -> float:
     """Robust diameter of (N, 2) points, m: the spread (2nd-98th percentile) along their
     principal axis, so that a few flying pixels at a depth edge do not count.
@@ -190,7 +214,7 @@ def diameter(xy: np.ndarray) -> float:
     c = xy - xy.mean(axis=0)
     _, vecs = np.linalg.eigh(c.T @ c)
     proj = c @ vecs[:, -1]
-    lo, hi = np.percentile(proj, [2, 98])
+    lo, hi = percentiles(proj, (2, 98))
     return float(hi - lo)
 
 
@@ -223,7 +247,7 @@ class Segment:
         ys, xs = np.divmod(self.pixels, self.shape[1])
         self.box = (int(ys.min()), int(xs.min()), int(ys.max()), int(xs.max()))
         self.diam = diameter(self.xy)
-        self.base, self.top = (float(v) for v in np.percentile(self.heights, [2, 98]))
+        self.base, self.top = (float(v) for v in percentiles(self.heights, (2, 98)))
 
     @property
     def mask(self) -> np.ndarray:
@@ -234,6 +258,26 @@ class Segment:
         return out
 
     @cached_property
+    def centre(self) -> np.ndarray:
+        """(2,) mean of the footprint, m."""
+        return self.xy.mean(axis=0)
+
+    @cached_property
+    def sparse(self) -> np.ndarray:
+        """(M, 3) every n-th point, M <= about 800 (for distances between segments), m."""
+        return self.points[:: max(1, len(self.points) // 800)]
+
+    @cached_property
+    def sparse_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) lower and upper corners of :attr:`sparse`'s bounding box, m."""
+        return self.sparse.min(axis=0), self.sparse.max(axis=0)
+
+    @cached_property
+    def sparse_xy(self) -> np.ndarray:
+        """(M, 2) every n-th footprint point, M <= about 400, m."""
+        return self.xy[:: max(1, len(self.xy) // 400)]
+
+    @cached_property
     def extents(self) -> np.ndarray:
         """(3,) spreads (2nd-98th percentile) of the points along their principal axes,
         largest first, m.
@@ -241,7 +285,8 @@ class Segment:
         c = self.points - self.points.mean(axis=0)
         _, vecs = np.linalg.eigh(c.T @ c)
         proj = c @ vecs[:, ::-1]
-        return np.percentile(proj, 98, axis=0) - np.percentile(proj, 2, axis=0)
+        lo, hi = percentiles(proj, (2, 98))
+        return hi - lo
 
 
 def segments_of(labels: np.ndarray, points: np.ndarray, heights: np.ndarray,
@@ -282,22 +327,37 @@ def subset(seg: Segment, keep: np.ndarray) -> Segment:
                    seg.xy[keep])
 
 
-def gap(a: Segment, b: Segment, max_points: int = 800) -> float:
-    """Smallest 3D distance between the two segments' points (each evenly subsampled to at
-    most ``max_points``), m.
-    """
-    pa = a.points[:: max(1, len(a.points) // max_points)]
-    pb = b.points[:: max(1, len(b.points) // max_points)]
-    ca = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pa))
-    cb = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pb))
+def gap(a: Segment, b: Segment) -> float:
+    """Smallest 3D distance between the two segments' :attr:`Segment.sparse` points, m."""
+    ca = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a.sparse))
+    cb = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b.sparse))
     return float(np.min(np.asarray(ca.compute_point_cloud_distance(cb))))
 
 
-def boxes_near(a: Segment, b: Segment, radius_px: int) -> bool:
-    """Whether the segments' pixel bounds come within ``radius_px`` of each other."""
-    (ya0, xa0, ya1, xa1), (yb0, xb0, yb1, xb1) = a.box, b.box
-    return not (ya0 - radius_px > yb1 or yb0 - radius_px > ya1
-                or xa0 - radius_px > xb1 or xb0 - radius_px > xa1)
+def gap_above(a: Segment, b: Segment, distance_m: float) -> bool:
+    """Whether :func:`gap` exceeds ``distance_m``; decided from the bounding boxes of the
+    sparse points where they are that far apart (most pairs), which costs no distance query.
+    """
+    (alo, ahi), (blo, bhi) = a.sparse_bounds, b.sparse_bounds
+    apart = np.maximum(0.0, np.maximum(alo - bhi, blo - ahi))
+    if float(np.linalg.norm(apart)) > distance_m:
+        return True
+    return gap(a, b) >= distance_m
+
+
+def near_pairs(boxes: np.ndarray, radius_px: int) -> np.ndarray:
+    """The pairs of pixel bounds that come within ``radius_px`` of each other.
+
+    Args:
+        boxes: (N, 4) int (y1, x1, y2, x2), inclusive.
+
+    Returns:
+        (M, 2) int indices (i < j), in lexicographic order.
+    """
+    y1, x1, y2, x2 = (boxes[:, k] for k in range(4))
+    far = ((y1[:, None] - radius_px > y2[None, :]) | (y1[None, :] - radius_px > y2[:, None])
+           | (x1[:, None] - radius_px > x2[None, :]) | (x1[None, :] - radius_px > x2[:, None]))
+    return np.argwhere(np.triu(~far, 1))
 
 
 def flat(seg: Segment, ratio: float = 0.15) -> bool:
@@ -324,40 +384,42 @@ def same_object(a: Segment, b: Segment, *, gap_m: float = 0.04, growth_m: float 
     for low, tall in ((a, b), (b, a)):
         if low.top < 0.05 and low.diam >= 0.12 and tall.top >= 0.1:
             e = tall.extents
-            if e[0] >= 0.2 and flat(tall) and gap(low, tall) < keyboard_gap_m:
+            if e[0] >= 0.2 and flat(tall) and not gap_above(low, tall, keyboard_gap_m):
                 return True
     wider = max(a.diam, b.diam)
-    if np.linalg.norm(a.xy.mean(axis=0) - b.xy.mean(axis=0)) > 0.9 * wider:
+    if np.linalg.norm(a.centre - b.centre) > 0.9 * wider:
         return False
     if flat(a) or flat(b):
         return False
-    union = np.concatenate([a.xy[:: max(1, len(a.xy) // 400)], b.xy[:: max(1, len(b.xy) // 400)]])
-    if diameter(union) > wider + growth_m:
+    if diameter(np.concatenate([a.sparse_xy, b.sparse_xy])) > wider + growth_m:
         return False
-    return gap(a, b) < gap_m
+    return not gap_above(a, b, gap_m)
 
 
 def merge_segments(segs: list[Segment], *, radius_px: int = 40) -> list[Segment]:
     """Segments joined, largest first, while two of them are pieces of one object
     (:func:`same_object`; only pairs within ``radius_px`` in the image are tried).
     """
-    segs = sorted(segs, key=lambda s: -len(s.points))
-    apart: set[tuple[int, int]] = set()  # pairs already found apart (segments never change)
-    changed = True
-    while changed:
-        changed = False
-        for i in range(len(segs)):
-            for j in range(i + 1, len(segs)):
-                a, b = segs[i], segs[j]
-                if (id(a), id(b)) in apart or not boxes_near(a, b, radius_px):
-                    continue
-                if not same_object(a, b):
-                    apart.add((id(a), id(b)))
-                    continue
-                segs[i] = join(a, b)
-                del segs[j]
-                changed = True
-                break
-            if changed:
-                break
-    return segs
+    order = sorted(range(len(segs)), key=lambda k: -len(segs[k].points))
+    # Each segment carries a key of its own: pairs found apart are remembered by key (a
+    # segment never changes; a join is a new segment with a new key).
+    live = [(k, segs[k]) for k in order]
+    next_key = len(segs)
+    apart: set[tuple[int, int]] = set()
+    merged = True
+    while merged:
+        merged = False
+        boxes = np.array([seg.box for _, seg in live], np.int64).reshape(-1, 4)
+        for i, j in near_pairs(boxes, radius_px):
+            (ka, a), (kb, b) = live[i], live[j]
+            if (ka, kb) in apart:
+                continue
+            if not same_object(a, b):
+                apart.add((ka, kb))
+                continue
+            live[i] = (next_key, join(a, b))
+            next_key += 1
+            del live[j]
+            merged = True
+            break
+    return [seg for _, seg in live]
