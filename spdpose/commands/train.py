@@ -452,6 +452,14 @@ def register(app: typer.Typer) -> None:
             "classifier in its metadata, so that it classifies that segmenter's instances."),
         log: Path | None = _LOG,
         init_from: Path | None = _INIT_FROM,
+        proposals: bool = typer.Option(
+            False, "--proposals", help="Also train on the geometric detector's proposals of "
+            "the scenes: one that is a labelled object (mask IoU >= 0.5) with its category, "
+            "one off every labelled object towards no category, so that the detector rejects "
+            "scenery (cached in <cache>-proposals)."),
+        negative_weight: float = typer.Option(
+            0.5, "--negative-weight", help="Weight of a negative proposal's loss (cross-entropy "
+            "to equal probabilities) against a labelled instance's."),
     ) -> None:
         """The light instance classifier, trained on synthetic scenes and exported to ONNX.
 
@@ -471,10 +479,13 @@ def register(app: typer.Typer) -> None:
                 export_classifier,
                 train_classifier,
             )
+            from spdpose.train.classifier_data import build_proposal_instances, joined
             from spdpose.train.deformnet_data import build_instances
 
             if steps < 1 or batch < 1:
                 raise InputError("--steps/--batch", "must be at least 1")
+            if not negative_weight >= 0:
+                raise InputError("--negative-weight", "must be at least 0")
             label = _check_precision_and_threads(precision, threads)
             _check_scene_folders([*data, *([valid] if valid is not None else [])])
             if attach_to is not None:
@@ -488,9 +499,18 @@ def register(app: typer.Typer) -> None:
             instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
                                         crop_size=spec.crop_size, seed=seed, workers=workers,
                                         log=say)
+            cache_dir = cache or data[0] / ".deformnet-cache"
+            if proposals:
+                extra = build_proposal_instances(
+                    list(data), cache_dir.with_name(cache_dir.name + "-proposals"),
+                    crop_size=spec.crop_size, seed=seed, workers=workers, log=say)
+                say(f"{len(extra)} proposals of the geometric detector, {extra.negatives} of "
+                    "them no labelled object")
+                instances = joined(instances, extra)
             say(f"{len(instances)} training instances from {len(data)} folder(s); "
                 f"precision {label}")
-            settings = ClassifierSettings(steps=steps, batch=batch, lr=lr, seed=seed)
+            settings = ClassifierSettings(steps=steps, batch=batch, lr=lr, seed=seed,
+                                          negative_weight=negative_weight)
             with _interruptible(console, ckpt):
                 net, state = train_classifier(
                     instances, ckpt, spec, settings=settings, threads=threads,
@@ -503,9 +523,20 @@ def register(app: typer.Typer) -> None:
                 held = build_instances([valid], valid / ".deformnet-cache",
                                        crop_size=spec.crop_size, seed=seed, workers=workers,
                                        log=say)
-                acc, confusion = accuracy(net, held, spec)
+                acc, confusion, _ = accuracy(net, held, spec)
                 training["valid_accuracy"] = round(acc, 4)
                 say(f"validation ({valid}, {len(held)} instances): accuracy {acc:.3f}")
+                if proposals:
+                    held_p = build_proposal_instances(
+                        [valid], valid / ".deformnet-cache-proposals", crop_size=spec.crop_size,
+                        seed=seed, workers=workers, log=say)
+                    acc_p, _, rejected = accuracy(net, held_p, spec)
+                    training["valid_proposals_accuracy"] = round(acc_p, 4)
+                    say(f"validation proposals ({len(held_p)}, {held_p.negatives} no object): "
+                        f"accuracy {acc_p:.3f}" + ("" if rejected is None else
+                                                   f", negatives under 0.3: {rejected:.3f}"))
+                    if rejected is not None:
+                        training["valid_negatives_rejected"] = round(rejected, 4)
                 for cat, row in zip(CATEGORIES, confusion, strict=True):
                     say(f"  {cat:>7} -> " + " ".join(f"{int(v):4d}" for v in row))
             diff = export_classifier(net, output, spec, name=output.stem, training=training)

@@ -176,27 +176,66 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
     return None
 
 
+def columns_below(seg: Segment, look_px: int) -> list[tuple[int, int, slice]]:
+    """Per image column of the segment: the column, its lowest pixel's row, and the rows of
+    the ``look_px`` pixels below it.
+    """
+    ys, xs = np.divmod(seg.pixels, seg.shape[1])
+    order = np.lexsort((-ys, xs))  # per column, the lowest pixel first
+    first = np.r_[True, xs[order][1:] != xs[order][:-1]]
+    cols, bottoms = xs[order][first], ys[order][first]
+    return [(int(x), int(y), slice(y + 1, min(y + 1 + look_px, seg.shape[0])))
+            for x, y in zip(cols, bottoms, strict=True)]
+
+
 def hidden_below(seg: Segment, geo: SceneGeometry, *, look_px: int = 4,
                  nearer_m: float = 0.01) -> bool:
     """Whether the segment's lower part is hidden: in most image columns, the pixels just
     below its lowest pixel show something nearer to the camera, or something else standing on
     the table (an object behind a bowl shows only its top).
     """
-    ys, xs = np.divmod(seg.pixels, seg.shape[1])
-    order = np.lexsort((-ys, xs))  # per column, the lowest pixel first
-    first = np.r_[True, xs[order][1:] != xs[order][:-1]]
-    cols, bottoms = xs[order][first], ys[order][first]
     z = geo.points[..., 2]
     own = seg.mask
     hidden = seen = 0
-    for x, y in zip(cols, bottoms, strict=True):
-        below = slice(y + 1, min(y + 1 + look_px, seg.shape[0]))
+    for x, y, below in columns_below(seg, look_px):
         zb, cb, ob = z[below, x], geo.candidate[below, x], own[below, x]
         if zb.size == 0 or not (zb > 0).any():
             continue
         seen += 1
         hidden += bool(((zb > 0) & (zb < z[y, x] - nearer_m)).any() or (cb & ~ob).any())
     return seen > 0 and hidden >= 0.5 * seen
+
+
+def step_height(seg: Segment, geo: SceneGeometry, scenery: np.ndarray, *, look_px: int = 4,
+                nearer_m: float = 0.01, min_step_m: float = 0.04) -> float:
+    """The height of the scenery the segment stands on (0: the table): when its base is at
+    least ``min_step_m`` over the table and, in most of its image columns, the pixels just
+    below its lowest pixel are ``scenery`` (pieces too wide or tall to be objects: a shelf,
+    the table's back ledge) and no nearer to the camera (a ledge's face in front of the
+    object would be an occluder, whose top says nothing of the object's base), the height of
+    that scenery's highest points just below the object (a shelf's top, seen from above, or
+    its face's upper edge).
+
+    Args:
+        scenery: (H, W) bool.
+
+    Returns:
+        m.
+    """
+    if seg.base < min_step_m:
+        return 0.0
+    z = geo.points[..., 2]
+    tops = []  # per column standing on scenery, the highest scenery point just below
+    seen = 0
+    for x, y, below in columns_below(seg, look_px):
+        zb, sb, hb = z[below, x], scenery[below, x], geo.heights[below, x]
+        ok = zb > 0
+        if not ok.any():
+            continue
+        seen += 1
+        if sb[ok].mean() > 0.5 and not (zb[ok] < z[y, x] - nearer_m).any():
+            tops.append(float(hb[ok & sb].max()))
+    return float(np.median(tops)) if seen > 0 and len(tops) > 0.5 * seen else 0.0
 
 
 def not_an_object(seg: Segment, geo: SceneGeometry, s: GeometricSettings) -> str | None:
@@ -328,6 +367,12 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             rejected.append((seg, why))
         else:
             kept.append(seg)
+    scenery = np.zeros(geo.valid.size, bool)
+    for seg, why in rejected:
+        if why in ("too wide", "too tall (a wall or furniture)"):
+            scenery[seg.pixels] = True
+    for seg in kept:
+        seg.step_m = step_height(seg, geo, scenery.reshape(geo.valid.shape))
     return kept, rejected
 
 
@@ -354,6 +399,40 @@ def segment_of_mask(geo: SceneGeometry, mask: np.ndarray) -> Segment | None:
     p = geo.points.reshape(-1, 3)[pixels].astype(np.float64)
     return Segment(pixels, mask.shape, p, geo.heights.ravel()[pixels].astype(np.float64),
                    p @ plane_basis(geo.support.normal).T)
+
+
+def propose(depth_m: np.ndarray, intrinsics: Intrinsics, s: GeometricSettings
+            ) -> tuple[list[tuple[np.ndarray, Segment]], dict]:
+    """Class-agnostic proposals: what stands on the support plane.
+
+    Args:
+        depth_m: (H, W) float metres (0 = missing).
+
+    Returns:
+        (mask (H, W) bool, its segment at the working resolution) per proposal, largest
+        first (none without a support plane); and what the frame showed: ``support`` (None
+        when there is none), ``walls``, ``rejected`` (segment, why) pairs.
+    """
+    st = s.work_stride
+    geo = scene_geometry(*working_frame(depth_m, intrinsics, st), s)
+    if geo is None:
+        return [], {"support": None, "walls": [], "rejected": []}
+    kept, rejected = segments_on_support(geo, s)
+    out = []
+    claimed = np.zeros(geo.valid.shape, bool)
+    for seg in kept:
+        claimed |= seg.mask
+    # What may fill an outline: candidates no object took (a bowl's inside cut off at its
+    # rim). Table pixels do not: inside a mug's handle or around a camera's lens they
+    # put the table into the object's points and cost pose accuracy on held-out frames.
+    free = geo.candidate & ~claimed
+    for seg in sorted(kept, key=lambda g: -len(g.pixels)):
+        mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px, free)
+        if st > 1:
+            mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
+                              interpolation=cv2.INTER_NEAREST).astype(bool)
+        out.append((mask, seg))
+    return out, {"support": geo.support, "walls": geo.walls, "rejected": rejected}
 
 
 class GeometricDetector:
@@ -394,40 +473,15 @@ class GeometricDetector:
 
     def propose(self, depth_m: np.ndarray, intrinsics: Intrinsics
                 ) -> list[tuple[np.ndarray, Segment]]:
-        """Class-agnostic proposals: what stands on the support plane.
-
-        Args:
-            depth_m: (H, W) float metres (0 = missing).
-
-        Returns:
-            (mask (H, W) bool, its segment at the working resolution) per proposal, largest
-            first.
+        """Class-agnostic proposals (:func:`propose`); what the frame showed goes to
+        :attr:`last`.
 
         Raises:
             NoSupportPlane: the depth shows no support plane.
         """
-        s = self.settings
-        st = s.work_stride
-        geo = scene_geometry(*working_frame(depth_m, intrinsics, st), s)
-        if geo is None:
-            self.last = {"support": None}
+        out, self.last = propose(depth_m, intrinsics, self.settings)
+        if self.last["support"] is None:
             raise NoSupportPlane()
-        kept, rejected = segments_on_support(geo, s)
-        self.last = {"support": geo.support, "walls": geo.walls, "rejected": rejected}
-        out = []
-        claimed = np.zeros(geo.valid.shape, bool)
-        for seg in kept:
-            claimed |= seg.mask
-        # What may fill an outline: candidates no object took (a bowl's inside cut off at its
-        # rim). Table pixels do not: inside a mug's handle or around a camera's lens they
-        # put the table into the object's points and cost pose accuracy on held-out frames.
-        free = geo.candidate & ~claimed
-        for seg in sorted(kept, key=lambda g: -len(g.pixels)):
-            mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px, free)
-            if st > 1:
-                mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
-                                  interpolation=cv2.INTER_NEAREST).astype(bool)
-            out.append((mask, seg))
         return out
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, *,
@@ -457,7 +511,9 @@ class GeometricDetector:
         if self.settings.categoriser == "classifier":
             likes = np.ones_like(probs)
         else:
-            likes = np.stack([size_likelihoods(seg.top, seg.diam) for _, seg in proposals])
+            # An object on a shelf is as tall as its top over the shelf.
+            likes = np.stack([size_likelihoods(seg.top - seg.step_m, seg.diam)
+                              for _, seg in proposals])
         out = []
         rejected = self.last["rejected"]
         for det, (_, seg), (category, score) in zip(dets, proposals, categorise(probs, likes),

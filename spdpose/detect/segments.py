@@ -230,6 +230,8 @@ class Segment:
             m; top, base: the heights of its top and bottom (98th and 2nd percentiles: robust
             to flying pixels), m.
         holes: flat indices of pixels without depth that belong to it too (a keyboard's).
+        step_m: the height over the table of the scenery it stands on (a shelf, the table's
+            back ledge), m; 0 on the table.
     """
 
     pixels: np.ndarray
@@ -242,6 +244,7 @@ class Segment:
     top: float = field(init=False)
     base: float = field(init=False)
     holes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    step_m: float = 0.0
 
     def __post_init__(self) -> None:
         ys, xs = np.divmod(self.pixels, self.shape[1])

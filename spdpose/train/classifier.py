@@ -31,6 +31,7 @@ from spdpose.detect.classifier import (
 )
 from spdpose.pipeline.preprocess import normalise_crop, sample_choose
 from spdpose.train.checkpoint import Checkpoint, log_settings_changes, run_steps
+from spdpose.train.classifier_data import NO_CATEGORY, ClassifierSet
 from spdpose.train.deformnet_data import InstanceSet
 from spdpose.train.init_from import start_from_onnx
 from spdpose.train.onnx_export import export_verified
@@ -73,13 +74,16 @@ class ClassifierSettings:
     weight_decay: float = 1e-4
     label_smoothing: float = 0.05
     colour_gain: float = 0.2
+    negative_weight: float = 0.5
     seed: int = 0
 
 
-def make_classifier_batch(data: InstanceSet, idx: np.ndarray, spec: ClassifierSpec,
+def make_classifier_batch(data: InstanceSet | ClassifierSet, idx: np.ndarray, spec: ClassifierSpec,
                           rng: np.random.Generator, *, augment: bool = True,
                           colour_gain: float = 0.2):
-    """Encoded instances (B, 5, S, S), extents (B, 3) and categories (B,) int64."""
+    """Encoded instances (B, 5, S, S), extents (B, 3) and categories (B,) int64
+    (:data:`~spdpose.train.classifier_data.NO_CATEGORY` for a negative).
+    """
     images, shapes = [], []
     for i in idx:
         # a random subset of the distinct cached pixels, or all of them wrapped, as at inference
@@ -99,28 +103,38 @@ def make_classifier_batch(data: InstanceSet, idx: np.ndarray, spec: ClassifierSp
             torch.from_numpy(np.asarray(data.cat_ids[idx], np.int64)))
 
 
-def accuracy(net: InstanceClassifierNet, data: InstanceSet, spec: ClassifierSpec, *,
-             seed: int = 0, batch: int = 128) -> tuple[float, np.ndarray]:
-    """Share of instances given their category, and the (n_cat, n_cat) confusion counts (rows:
-    truth, columns: prediction), without augmentation.
+def accuracy(net: InstanceClassifierNet, data: InstanceSet | ClassifierSet, spec: ClassifierSpec,
+             *, seed: int = 0, batch: int = 128, threshold: float = 0.3
+             ) -> tuple[float, np.ndarray, float | None]:
+    """Share of the labelled instances given their category, the (n_cat, n_cat) confusion
+    counts (rows: truth, columns: prediction), and the share of the negatives whose largest
+    probability stays below ``threshold`` (None without negatives), without augmentation.
     """
     rng = np.random.default_rng(seed)
     confusion = np.zeros((len(CATEGORIES), len(CATEGORIES)), np.int64)
+    rejected = negatives = 0
     was_training = net.training
     net.eval()
     with torch.no_grad():
         for start in range(0, len(data), batch):
             idx = np.arange(start, min(start + batch, len(data)))
             image, shape, truth = make_classifier_batch(data, idx, spec, rng, augment=False)
-            np.add.at(confusion, (truth.numpy(), net(image, shape).argmax(dim=1).numpy()), 1)
+            prob = F.softmax(net(image, shape), dim=1)
+            pos = truth != NO_CATEGORY
+            np.add.at(confusion, (truth[pos].numpy(), prob[pos].argmax(dim=1).numpy()), 1)
+            negatives += int((~pos).sum())
+            rejected += int((prob[~pos].max(dim=1).values < threshold).sum())
     net.train(was_training)
-    return float(np.trace(confusion) / max(confusion.sum(), 1)), confusion
+    return (float(np.trace(confusion) / max(confusion.sum(), 1)), confusion,
+            rejected / negatives if negatives else None)
 
 
 def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
                     settings: ClassifierSettings, precision: str = "fp32", *,
                     nhwc: bool = True) -> torch.Tensor:
-    """The label-smoothed cross-entropy of one batch from :func:`make_classifier_batch`.
+    """The label-smoothed cross-entropy of one batch from :func:`make_classifier_batch`; its
+    negatives count ``settings.negative_weight`` times their cross-entropy to equal
+    probabilities.
 
     The network runs in ``precision`` (:mod:`spdpose.train.precision`) on images in the
     layout ``nhwc`` says (:func:`~spdpose.train.precision.image_layout`); the loss is
@@ -128,11 +142,18 @@ def classifier_loss(net: InstanceClassifierNet, batch: tuple[torch.Tensor, ...],
     """
     image, shape, truth = batch
     with autocast(precision):
-        logits = net(image_layout(image, nhwc), shape)
-    return F.cross_entropy(logits.float(), truth, label_smoothing=settings.label_smoothing)
+        logits = net(image_layout(image, nhwc), shape).float()
+    pos = truth != NO_CATEGORY
+    if bool(pos.all()):
+        return F.cross_entropy(logits, truth, label_smoothing=settings.label_smoothing)
+    # Negatives: cross-entropy to equal probabilities of all categories (outlier exposure).
+    loss = F.cross_entropy(logits[pos], truth[pos], label_smoothing=settings.label_smoothing,
+                           reduction="sum") if bool(pos.any()) else logits.new_zeros(())
+    uniform = -F.log_softmax(logits[~pos], dim=1).mean(dim=1).sum()
+    return (loss + settings.negative_weight * uniform) / len(truth)
 
 
-def train_classifier(data: InstanceSet, checkpoint: Path, spec: ClassifierSpec, *,
+def train_classifier(data: InstanceSet | ClassifierSet, checkpoint: Path, spec: ClassifierSpec, *,
                      settings: ClassifierSettings, threads: int = 0, precision: str = "fp32",
                      max_seconds: float | None = None, save_every_s: float = 300.0,
                      log=None, saved: dict | None = None, init_from: Path | None = None

@@ -83,6 +83,58 @@ def symmetry_map(rotation: np.ndarray) -> np.ndarray:
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 
 
+def cut_instance(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
+                 mask: np.ndarray, *, crop_size: int, max_points: int,
+                 rng: np.random.Generator) -> dict | None:
+    """One instance cut with the inference window and crop rules.
+
+    Args:
+        rgb: (H, W, 3) uint8; depth_m: (H, W) metres; mask: (H, W) bool.
+        max_points: valid pixels kept (a random subset from ``rng`` when there are more; the
+            entries past ``counts`` repeat the first ones).
+
+    Returns:
+        ``crops`` (S, S, 3) uint8, ``points`` (K, 3) float32 m, ``choose`` (K,) int32 crop
+        indices, ``counts``, and the pixels' ``rows`` and ``cols`` (K,) in the frame; None
+        with fewer than MIN_POINTS valid pixels.
+    """
+    bbox = mask_bbox(mask)
+    if bbox is None:
+        return None
+    h, w = depth_m.shape
+    window = crop_window(bbox, h, w)
+    choose = valid_indices(mask, depth_m, window)
+    if choose.shape[0] < MIN_POINTS:
+        return None
+    if choose.shape[0] > max_points:
+        choose = np.sort(rng.choice(choose, size=max_points, replace=False))
+    count = choose.shape[0]
+    choose = np.pad(choose, (0, max_points - count), mode="wrap")
+    rows = window.rmin + choose // window.size
+    cols = window.cmin + choose % window.size
+    patch = rgb[window.rmin:window.rmax, window.cmin:window.cmax]
+    return {"crops": cv2.resize(patch, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR),
+            "points": backproject(depth_m, intrinsics, rows, cols).astype(np.float32),
+            "choose": remap_choose(choose, window.size, crop_size).astype(np.int32),
+            "counts": np.int32(count), "rows": rows, "cols": cols}
+
+
+def read_labelled_frame(folder: Path, stem: str, label: dict
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Intrinsics]:
+    """A scene frame's colour (H, W, 3) uint8, depth (H, W) metres, instance mask (H, W) and
+    camera (from its ``label``).
+
+    Raises:
+        InputError: an image cannot be read.
+    """
+    rgb = read_rgb(folder / f"{stem}_color.png")
+    depth = read_depth(folder / f"{stem}_depth.png").metres
+    mask = read_instance_mask(folder / f"{stem}_mask.png")
+    cam = label["intrinsics"]
+    return rgb, depth, mask, Intrinsics(fx=float(cam["fx"]), fy=float(cam["fy"]),
+                                        cx=float(cam["cx"]), cy=float(cam["cy"]))
+
+
 def _frame_instances(args) -> tuple[list[dict], str | None]:
     """Cut every labelled instance of one frame (runs in a worker process).
 
@@ -100,50 +152,26 @@ def _frame_instances(args) -> tuple[list[dict], str | None]:
                          "--model-points 1024")
     model_points = np.load(points_file, allow_pickle=False)
     try:
-        rgb = read_rgb(folder / f"{stem}_color.png")
-        depth = read_depth(folder / f"{stem}_depth.png").metres
-        mask = read_instance_mask(folder / f"{stem}_mask.png")
+        rgb, depth, mask, intrinsics = read_labelled_frame(folder, stem, label)
         coords = read_nocs_map(folder / f"{stem}_coord.png")
     except InputError as err:
         return None, str(err)
-    h, w = depth.shape
-    cam = label["intrinsics"]
-    intrinsics = Intrinsics(fx=float(cam["fx"]), fy=float(cam["fy"]), cx=float(cam["cx"]),
-                            cy=float(cam["cy"]))
     rng = np.random.default_rng([seed, int(label["frame"])])
     out = []
     for k, inst in enumerate(label["instances"]):
-        inst_mask = mask == int(inst["instance_id"])
-        bbox = mask_bbox(inst_mask)
-        if bbox is None:
+        cut = cut_instance(rgb, depth, intrinsics, mask == int(inst["instance_id"]),
+                           crop_size=crop_size, max_points=max_points, rng=rng)
+        if cut is None:
             continue
-        window = crop_window(bbox, h, w)
-        choose = valid_indices(inst_mask, depth, window)
-        if choose.shape[0] < MIN_POINTS:
-            continue
-        if choose.shape[0] > max_points:
-            choose = np.sort(rng.choice(choose, size=max_points, replace=False))
-        count = choose.shape[0]
-        choose = np.pad(choose, (0, max_points - count), mode="wrap")
-        rows = window.rmin + choose // window.size
-        cols = window.cmin + choose % window.size
-        pts = backproject(depth, intrinsics, rows, cols)
+        rows, cols = cut.pop("rows"), cut.pop("cols")
         nocs = coords[rows, cols]
         cat = str(inst["category"])
         sym = cat in SYMMETRIC or (cat == "mug" and int(inst["handle_visibility"]) == 0)
         if sym:
             nocs = nocs @ symmetry_map(np.asarray(inst["rotation"], np.float64))
-        patch = rgb[window.rmin:window.rmax, window.cmin:window.cmax]
-        out.append({
-            "crops": cv2.resize(patch, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR),
-            "points": pts.astype(np.float32),
-            "nocs": nocs.astype(np.float32),
-            "choose": remap_choose(choose, window.size, crop_size).astype(np.int32),
-            "counts": np.int32(count),
-            "models": model_points[k].astype(np.float32),
-            "cat_ids": np.int64(CATEGORIES.index(cat)),
-            "symmetric": np.bool_(sym),
-        })
+        out.append({**cut, "nocs": nocs.astype(np.float32),
+                    "models": model_points[k].astype(np.float32),
+                    "cat_ids": np.int64(CATEGORIES.index(cat)), "symmetric": np.bool_(sym)})
     return out, None
 
 

@@ -36,12 +36,14 @@ HAND_MASKS = "tests/data/real275-cppf-demo"
 
 @dataclass(frozen=True)
 class Cylinder:
-    """An upright cylinder on the table: centre (x, z) in the table's frame, m."""
+    """An upright cylinder on the table (or on a shelf ``base`` over it): centre (x, z) in the
+    table's frame, m."""
 
     x: float
     z: float
     radius: float
     height: float
+    base: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -136,8 +138,8 @@ def render(shapes, *, table: bool = True, distance: float = 1.0, elevation_deg: 
                 disc = b * b - 4 * a * c
                 t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
                 y = o[1] + t * d[..., 1]
-                take(t, (disc >= 0) & (y >= 0) & (y <= s.height), k)
-                t = (s.height - o[1]) / d[..., 1]
+                take(t, (disc >= 0) & (y >= s.base) & (y <= s.base + s.height), k)
+                t = (s.base + s.height - o[1]) / d[..., 1]
                 p = o + t[..., None] * d
                 take(t, (p[..., 0] - s.x) ** 2 + (p[..., 2] - s.z) ** 2 <= s.radius ** 2, k)
             else:
@@ -195,6 +197,22 @@ def test_rim_and_body_stay_one(detector):
     proposals = detector.propose(depth, CAMERA)
     assert len(proposals) == 2
     assert min(matched([m for m, _ in proposals], ids, 2)) >= 0.8
+
+
+def test_an_object_on_a_shelf_is_measured_from_the_shelf(detector):
+    # A can on a 70 cm wide shelf 8.5 cm high (too wide to be an object), another on the table.
+    shelf = Block(0.0, 0.25, 0.35, 0.06, 0.085)
+    shapes = [Cylinder(0.1, 0.25, 0.033, 0.12, base=0.085), shelf, Cylinder(-0.2, -0.1, 0.033, 0.12)]
+    depth, ids = render(shapes)
+    proposals = detector.propose(depth, CAMERA)
+    by_shape = {}
+    for mask, seg in proposals:
+        k = int(np.bincount(ids[mask]).argmax())
+        by_shape[k] = seg
+    assert set(by_shape) == {1, 3}  # the shelf is no object
+    assert by_shape[1].step_m == pytest.approx(0.085, abs=0.01)
+    assert by_shape[1].top - by_shape[1].step_m == pytest.approx(0.12, abs=0.015)
+    assert by_shape[3].step_m == 0.0 and by_shape[3].top == pytest.approx(0.12, abs=0.015)
 
 
 def test_empty_table_gives_nothing(detector):
