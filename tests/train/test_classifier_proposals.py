@@ -84,7 +84,9 @@ def test_proposals_are_cut_like_inference_and_train(scenes, tmp_path):
     from spdpose.train.classifier import make_classifier_batch
     from spdpose.train.classifier_data import build_proposal_instances
 
-    data = build_proposal_instances([scenes], tmp_path / "cache", crop_size=96, seed=0)
+    # Room for every valid pixel, so that the training cut keeps them all as inference does.
+    data = build_proposal_instances([scenes], tmp_path / "cache", crop_size=96, seed=0,
+                                    max_points=20000)
     assert len(data) >= 3 and data.negatives >= 1  # the scenes' distractors stand on the table
     # The first frame's proposals come first, in the detector's order.
     label = json.loads((scenes / "0000_label.json").read_text())
@@ -96,13 +98,13 @@ def test_proposals_are_cut_like_inference_and_train(scenes, tmp_path):
     truth = [(ids == i["instance_id"], i["category"]) for i in label["instances"]]
     kept = [(m, w) for m, w in zip(masks, label_proposals(masks, [m for m, _ in truth]),
                                    strict=True) if w is not None]
-    spec = ClassifierSpec()
+    spec = ClassifierSpec(n_pts=20000)  # every valid pixel in both paths, none drawn at random
     compared = 0
     for k, (mask, w) in enumerate(kept):
         want = NO_CATEGORY if w == NO_CATEGORY else [
             "bottle", "bowl", "camera", "can", "laptop", "mug"].index(truth[w][1])
         assert int(data.cat_ids[k]) == want
-        if int(data.counts[k]) >= 2048:  # the cache kept a random subset of the pixels
+        if int(data.counts[k]) >= 20000:  # a near object: the cache kept a random subset
             continue
         image, shape, _ = make_classifier_batch(data, np.array([k]), spec,
                                                 np.random.default_rng(0), augment=False)
