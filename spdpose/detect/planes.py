@@ -87,9 +87,14 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int,
     normals = normals[ok] / norms[ok, None]
     offsets = -np.einsum("ij,ij->i", normals, a[ok])
     counts = np.zeros(len(normals), np.int64)
+    # Scored in float32 (half the memory traffic): the rounding moves a point across the
+    # inlier distance only within micrometres of it.
+    pts32, normals32, offsets32 = (points.astype(np.float32), normals.T.astype(np.float32),
+                                   offsets.astype(np.float32))
     for start in range(0, n, 4096):  # bounded memory: (iterations, 4096) distances at a time
-        chunk = points[start:start + 4096]
-        counts += (np.abs(chunk @ normals.T + offsets) < distance_m).sum(axis=0)
+        dist = pts32[start:start + 4096] @ normals32
+        dist += offsets32
+        counts += (np.abs(dist, out=dist) < distance_m).sum(axis=0)
     best = int(np.argmax(counts))
     inliers = np.flatnonzero(np.abs(points @ normals[best] + offsets[best]) < distance_m)
     return normals[best], float(offsets[best]), inliers
