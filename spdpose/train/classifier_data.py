@@ -8,8 +8,9 @@ wall's foot). A classifier that never saw such a piece gives it one category wit
 labelled scenes gives both: each proposal that is a labelled object (mask IoU >= 0.5) is a
 positive of that object's category, cut with the detector's mask; each that lies off every
 labelled object is a negative, trained towards equal probabilities of all categories (outlier
-exposure), so that its score stays below the detection threshold. Proposals that are a piece
-of an object are left out: they are neither.
+exposure), so that its score stays below the detection threshold; so is a spare piece of an
+object that another proposal matches. Proposals of an object found only in pieces, or spanning
+several objects, are left out: they are neither.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from spdpose.train.deformnet_data import (
 #: ``cat_ids`` of a proposal that is no labelled object.
 NO_CATEGORY = -1
 #: Version of the proposals cache layout; a cache of another version is cut again.
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 #: Fields of the cache, each saved as ``<name>.npy``.
 FIELDS = ("crops", "points", "choose", "counts", "cat_ids")
 
@@ -73,30 +74,39 @@ def joined(*sets: InstanceSet | ClassifierSet) -> ClassifierSet:
 
 
 def label_proposals(proposals: list[np.ndarray], truth: list[np.ndarray], *,
-                    match_iou: float = 0.5, apart: float = 0.2) -> list[int | None]:
+                    match_iou: float = 0.5, apart: float = 0.2, piece: float = 0.8
+                    ) -> list[int | None]:
     """What each proposal is: the index of the labelled object it matches (mask IoU at least
-    ``match_iou``, the best one), :data:`NO_CATEGORY` when at most ``apart`` of its pixels lie
-    on labelled objects, None otherwise (a piece of an object, or of several).
+    ``match_iou``, the best one); :data:`NO_CATEGORY` when at most ``apart`` of its pixels lie
+    on labelled objects (scenery), or when it is a spare piece of an object another proposal
+    matches (at least ``piece`` of its pixels on that object: a mug's handle cut off, a
+    camera's lens; the pose metrics would pair such a piece with the object before the whole
+    object's detection when it scores higher); None otherwise (an object found only in pieces,
+    a proposal spanning several).
 
     Args:
         proposals, truth: (H, W) bool masks.
     """
     if not proposals:
         return []
-    out: list[int | None] = []
     on_any = np.zeros(proposals[0].shape, bool)
     for m in truth:
         on_any |= m
-    for p in proposals:
+    ious = np.array([[int((p & m).sum()) / max(1, int((p | m).sum())) for m in truth]
+                     for p in proposals]).reshape(len(proposals), len(truth))
+    best = ious.argmax(axis=1) if len(truth) else np.full(len(proposals), -1)
+    matched = {int(best[i]) for i in range(len(proposals))
+               if len(truth) and ious[i, best[i]] >= match_iou}
+    out: list[int | None] = []
+    for i, p in enumerate(proposals):
         area = int(p.sum())
         if area == 0:
             out.append(None)
-            continue
-        ious = [int((p & m).sum()) / int((p | m).sum()) for m in truth]
-        best = int(np.argmax(ious)) if ious else -1
-        if best >= 0 and ious[best] >= match_iou:
-            out.append(best)
+        elif len(truth) and ious[i, best[i]] >= match_iou:
+            out.append(int(best[i]))
         elif int((p & on_any).sum()) <= apart * area:
+            out.append(NO_CATEGORY)
+        elif any(int((p & truth[g]).sum()) >= piece * area for g in matched):
             out.append(NO_CATEGORY)
         else:
             out.append(None)

@@ -29,15 +29,18 @@ def test_label_proposals_by_hand():
     a, b = _box(0, 0, 10, 10), _box(20, 20, 30, 30)  # 100 px each
     proposals = [
         a,                        # a itself: IoU 1
-        _box(20, 20, 30, 26),     # 60 px inside b: IoU 0.6 -> b
-        _box(20, 20, 30, 24),     # 40 px inside b: IoU 0.4, all on b -> a piece, None
         _box(0, 30, 10, 40),      # off both -> no category
         _box(0, 9, 10, 19),       # 10 of its 100 px on a (IoU 10/190): 0.1 <= 0.2 -> none
         _box(0, 7, 10, 17),       # 30 of 100 px on a: over 0.2, IoU 30/170 -> None
+        _box(2, 2, 6, 6),         # all on a, which proposal 0 matches: a spare piece -> none
+        _box(20, 20, 30, 24),     # 40 px inside b: IoU 0.4, b matched by no proposal -> None
         np.zeros((40, 40), bool),  # empty -> None
     ]
-    assert label_proposals(proposals, [a, b]) == [0, 1, None, NO_CATEGORY, NO_CATEGORY, None,
-                                                 None]
+    assert label_proposals(proposals, [a, b]) == [0, NO_CATEGORY, NO_CATEGORY, None,
+                                                 NO_CATEGORY, None, None]
+    # b's 60 px proposal (IoU 0.6) matches it: the 40 px one is now a spare piece
+    assert label_proposals([_box(20, 20, 30, 26), _box(20, 20, 30, 24)], [a, b]) == [
+        1, NO_CATEGORY]
     assert label_proposals(proposals[:1], []) == [NO_CATEGORY]
     assert label_proposals([], [a]) == []
 
