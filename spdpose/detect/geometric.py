@@ -53,7 +53,7 @@ from spdpose.detect.segments import (
 )
 from spdpose.errors import InputError
 from spdpose.geometry.camera import Intrinsics
-from spdpose.models import default_classifier
+from spdpose.models import default_geometric_classifier
 from spdpose.pipeline.preprocess import mask_bbox
 
 KIND = "geometric"
@@ -442,7 +442,7 @@ class GeometricDetector:
 
     Args:
         classifier: the instance classifier or its file; None: the bundled one
-            (:func:`spdpose.models.default_classifier`).
+            (:func:`spdpose.models.default_geometric_classifier`).
         settings: the thresholds.
         score_threshold: default minimum class probability of a detection.
     """
@@ -453,7 +453,7 @@ class GeometricDetector:
                  settings: GeometricSettings | None = None, score_threshold: float = 0.3,
                  threads: int = 0):
         if classifier is None:
-            classifier = default_classifier()
+            classifier = default_geometric_classifier()
             if classifier is None:
                 raise InputError(None, "this installation has no bundled instance classifier "
                                  "for the geometric detector")

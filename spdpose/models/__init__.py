@@ -1,5 +1,6 @@
-"""Bundled model files (shipped as package data): the light DeformNet and the light RGB-D
-segmenter trained by spdpose on synthetic scenes (model card: models/README.md).
+"""Bundled model files (shipped as package data): the light DeformNet, the light RGB-D
+segmenter and the instance classifiers (the segmenter's and the geometric detector's) trained
+by spdpose on synthetic scenes (model card: models/README.md).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from pathlib import Path
 DEFAULT_DEFORMNET = "deformnet_lite.onnx"
 DEFAULT_SEGMENTER = "segmenter_lite.onnx"
 DEFAULT_CLASSIFIER = "classifier_lite.onnx"
+DEFAULT_GEOMETRIC_CLASSIFIER = "classifier_geometric.onnx"
 
 
 def _bundled(name: str) -> Path | None:
@@ -28,8 +30,17 @@ def default_segmenter() -> Path | None:
 
 
 def default_classifier() -> Path | None:
-    """Path of the bundled instance classifier, or None when this installation has none."""
+    """Path of the bundled instance classifier of the RGB-D segmenter, or None when this
+    installation has none.
+    """
     return _bundled(DEFAULT_CLASSIFIER)
+
+
+def default_geometric_classifier() -> Path | None:
+    """Path of the bundled instance classifier of the geometric detector (trained also on that
+    detector's own proposals, scenery among them), or None when this installation has none.
+    """
+    return _bundled(DEFAULT_GEOMETRIC_CLASSIFIER)
 
 
 def bundled_models() -> list[Path]:

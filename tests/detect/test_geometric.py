@@ -334,6 +334,21 @@ def test_categoriser_on_heldout_synthetic_views(detector, heldout_frames):
     assert right / total >= 0.9  # measured: 170 of 172 on the 60 frames of the benchmark
 
 
+def test_detections_on_heldout_synthetic_reject_scenery(detector, heldout_frames):
+    # The scenes' cones, boxes and tubes stand on the table too; the detector's classifier
+    # learnt them as no category. Measured on these six frames: 17 of the 21 standing objects
+    # found with the right category, 6 false objects (13 with the segmenter's classifier).
+    right = total = false = 0
+    for frame, objs in heldout_frames:
+        dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+        false += sum(all(iou(d.mask, m) < 0.5 for _, m in objs) for d in dets)
+        for cat, mask in objs:
+            total += 1
+            right += any(d.category == cat and iou(d.mask, mask) >= 0.5 for d in dets)
+    assert right >= 15 and total == 21
+    assert false <= 8
+
+
 def test_proposals_on_heldout_synthetic(detector, heldout_frames):
     found = total = 0
     for frame, objs in heldout_frames:
@@ -373,7 +388,7 @@ def test_real_frame_detections(detector):
         right += any(d.category == t.category and iou(d.mask, t.mask) >= 0.5 for d in dets)
     # Measured 5 of 6 (the can is taken for a bottle) and no false object.
     assert right >= 5
-    assert len(dets) <= 7
+    assert len(dets) <= 6
 
 
 def test_scene5_frame_detections(detector):
@@ -393,7 +408,8 @@ def test_scene5_frame_detections(detector):
             used.add(hits[0])
             right += 1
     assert right >= 5  # of 6: measured 5 (the small white bottle is taken for a can)
-    # False: on no object, whatever the category (measured 1: the books).
+    # False: on no object, whatever the category (measured 0; 1, the books, with the
+    # segmenter's classifier).
     false = [d for d in dets if all(iou(d.mask & valid, m) < 0.5 for _, m in truth)]
     assert len(false) <= 1
 
@@ -412,4 +428,4 @@ def test_primesense_frames_few_false_objects(detector):
                                          intrinsics=frame.intrinsics))
         except NoSupportPlane:
             pass
-    assert false <= 5  # measured 3 in 5 frames (pieces of furniture at the frame's edge)
+    assert false <= 3  # measured 2 in 5 frames (pieces of furniture at the frame's edge)

@@ -44,7 +44,8 @@ def test_bundled_segmenter_is_the_rgbd_one():
     assert seg.classifier is not None and seg.classifier.path.name == "classifier_lite.onnx"
     assert seg.classifier.categories == list(CATEGORIES)
     assert {p.name for p in bundled_models()} == {"deformnet_lite.onnx", "segmenter_lite.onnx",
-                                                  "classifier_lite.onnx"}
+                                                  "classifier_lite.onnx",
+                                                  "classifier_geometric.onnx"}
 
 
 def test_predict_with_no_model_flags_uses_both(tmp_path):
@@ -116,7 +117,8 @@ def test_models_command_lists_the_bundled_files():
     assert res.exit_code == 0
     kinds = {d["path"].rsplit("/", 1)[-1]: d["kind"] for d in json.loads(res.stdout)}
     assert kinds == {"deformnet_lite.onnx": "deformnet", "segmenter_lite.onnx": "segmenter-rgbd",
-                     "classifier_lite.onnx": "instance-classifier"}
+                     "classifier_lite.onnx": "instance-classifier",
+                     "classifier_geometric.onnx": "instance-classifier"}
 
 
 def test_batch_detects_frames_without_masks_with_the_bundled_segmenter(tmp_path):
