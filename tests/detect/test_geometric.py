@@ -428,4 +428,4 @@ def test_primesense_frames_few_false_objects(detector):
                                          intrinsics=frame.intrinsics))
         except NoSupportPlane:
             pass
-    assert false <= 3  # measured 2 in 5 frames (pieces of furniture at the frame's edge)
+    assert false <= 3  # measured 3 in 5 frames (pieces of furniture at the frame's edge)
