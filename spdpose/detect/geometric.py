@@ -57,6 +57,9 @@ from spdpose.models import default_geometric_classifier
 from spdpose.pipeline.preprocess import mask_bbox
 
 KIND = "geometric"
+#: Why a piece is scenery, not an object (what an object on a shelf may stand on).
+TOO_TALL = "too tall (a wall or furniture)"
+TOO_WIDE = "too wide"
 
 
 class NoSupportPlane(InputError):
@@ -165,9 +168,9 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
     joining, so that it does not join objects.
     """
     if seg.top > s.max_top_m:
-        return "too tall (a wall or furniture)"
+        return TOO_TALL
     if seg.diam > s.max_width_m:
-        return "too wide"
+        return TOO_WIDE
     if len(seg.points) >= s.min_points and seg.top >= s.min_top_m:
         e = seg.extents
         # A board is wide both ways and thin; a bottle's or can's visible half is not.
@@ -369,7 +372,7 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             kept.append(seg)
     scenery = np.zeros(geo.valid.size, bool)
     for seg, why in rejected:
-        if why in ("too wide", "too tall (a wall or furniture)"):
+        if why in (TOO_WIDE, TOO_TALL):
             scenery[seg.pixels] = True
     for seg in kept:
         seg.step_m = step_height(seg, geo, scenery.reshape(geo.valid.shape))
