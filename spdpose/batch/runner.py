@@ -42,6 +42,7 @@ from spdpose.batch.summary import BatchStats
 from spdpose.batch.types import FrameOutcome, FrameTask, WorkConfig
 from spdpose.batch.work import FrameWorker
 from spdpose.errors import InputError
+from spdpose.runtime.processes import pool_context
 
 ENGINES = ("local", "ray")
 #: Tasks queued ahead per worker (read-ahead depth).
@@ -268,8 +269,7 @@ class _ProcessPool:
         self.size = workers
         self.run = run
         self.threads = threads_per_worker(workers, config.threads)
-        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-        self.ctx = multiprocessing.get_context(method)
+        self.ctx = pool_context()
         self.workers: dict[int, _Worker] = {}
         self.retry: deque[FrameTask] = deque()
         self.crashes: dict[int, int] = {}

@@ -6,7 +6,6 @@ its files do not depend on the number of workers or on which frames were generat
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -19,6 +18,7 @@ import numpy as np
 from spdpose.categories import CATEGORIES, class_id
 from spdpose.geometry.camera import Intrinsics, preset
 from spdpose.io.nocs_files import MetaEntry, encode_nocs_map
+from spdpose.runtime.processes import pool_context
 from spdpose.synth.mesh import sample_surface
 from spdpose.synth.render import Renderer
 from spdpose.synth.scene import Scene, SceneConfig, sample_scene
@@ -252,16 +252,6 @@ def _run_chunk(out: str, indices: list[int], config: GeneratorConfig, threads: i
     return [generate_frame(Path(out), i, config, renderer) for i in indices]
 
 
-def _pool_context() -> mp.context.BaseContext:
-    # Not "fork": a child forked after OpenCV or Open3D started their thread pools in this
-    # process can deadlock. The fork server starts clean and forks the workers from there.
-    if "forkserver" in mp.get_all_start_methods():
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["spdpose.synth.generate"])
-        return ctx
-    return mp.get_context("spawn")
-
-
 def generate_scenes(out: Path, config: GeneratorConfig, frames: int, start: int = 0,
                     workers: int = 1, threads: int | None = None,
                     progress: Callable[[FrameSummary], None] | None = None) -> RunSummary:
@@ -300,7 +290,8 @@ def generate_scenes(out: Path, config: GeneratorConfig, frames: int, start: int 
     else:
         chunk = max(1, min(8, frames // (workers * 4)))
         chunks = [indices[i:i + chunk] for i in range(0, frames, chunk)]
-        with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context()) as pool:
+        ctx = pool_context(("spdpose.synth.generate",))
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = [pool.submit(_run_chunk, str(out), c, config, threads) for c in chunks]
             for fut in as_completed(futures):
                 for s in fut.result():

@@ -29,6 +29,7 @@ from spdpose.geometry.camera import Intrinsics, backproject
 from spdpose.io.images import read_depth, read_rgb
 from spdpose.io.nocs_files import read_instance_mask, read_nocs_map
 from spdpose.pipeline.preprocess import MIN_POINTS, crop_window, mask_bbox, remap_choose, valid_indices
+from spdpose.runtime.processes import pool_context
 
 #: Version of the cache layout; a cache of another version is rebuilt.
 CACHE_VERSION = 1
@@ -189,7 +190,7 @@ def map_frames(work, jobs: list, *, workers: int, log=None, progress=None) -> tu
     """
     results: list = []
     skipped = 0
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=pool_context()) as pool:
         for n, (result, problem) in enumerate(pool.map(work, jobs, chunksize=8)):
             if problem is None:
                 results.append(result)
