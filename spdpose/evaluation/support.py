@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
+from spdpose.detect.planes import find_planes
 from spdpose.geometry.camera import Intrinsics, backproject
 
 
@@ -36,11 +36,14 @@ class Plane:
 
 
 def support_plane(depth_m: np.ndarray, intrinsics: Intrinsics, *, max_planes: int = 4,
-                  distance_m: float = 0.01, min_up: float = 0.7, seed: int = 0) -> Plane | None:
+                  distance_m: float = 0.01, min_up: float = 0.7, seed: int = 0,
+                  stride: int = 2) -> Plane | None:
     """The largest roughly horizontal plane of a depth map (the table), by RANSAC.
 
-    Planes are taken off the point cloud largest first (Open3D ``segment_plane``); the first one
-    whose normal is within ``acos(min_up)`` of the camera's vertical is the support.
+    Planes are taken off the point cloud largest first (the geometric detector's seeded RANSAC,
+    :func:`spdpose.detect.planes.find_planes`, so that the same frame gives the same plane on
+    every run); the first one whose normal is within ``acos(min_up)`` of the camera's vertical
+    is the support.
 
     Args:
         depth_m: (H, W) float, metres (0 = no depth).
@@ -48,28 +51,22 @@ def support_plane(depth_m: np.ndarray, intrinsics: Intrinsics, *, max_planes: in
         distance_m: RANSAC inlier distance, m.
         min_up: smallest |normal . (0, -1, 0)| of a support plane.
         seed: RANSAC's seed.
+        stride: RANSAC sees every n-th pixel in both directions.
 
     Returns:
         The plane, or None when no plane of ``max_planes`` is horizontal enough.
     """
-    rows, cols = np.nonzero(depth_m > 0)
+    rows, cols = np.nonzero(depth_m[::stride, ::stride] > 0)
     if rows.size < 3:
         return None
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-        backproject(depth_m, intrinsics, rows, cols).astype(np.float64)))
-    o3d.utility.random.seed(seed)
-    for _ in range(max_planes):
-        if len(cloud.points) < 3:
-            return None
-        (a, b, c, d), inliers = cloud.segment_plane(distance_m, 3, 1000)
-        normal = np.array([a, b, c], np.float64)
-        norm = float(np.linalg.norm(normal))
-        normal, d = normal / norm, d / norm
+    points = backproject(depth_m, intrinsics, rows * stride, cols * stride).astype(np.float64)
+    for plane in find_planes(points, max_planes=max_planes, distance_m=distance_m,
+                             min_fraction=0.01, iterations=1000, seed=seed):
+        normal, d = plane.normal, plane.offset
         if abs(normal[1]) >= min_up:
             if normal[1] > 0:  # camera y points down: the up normal has y < 0
                 normal, d = -normal, -d
-            return Plane(normal, float(d), len(inliers))
-        cloud = cloud.select_by_index(inliers, invert=True)
+            return Plane(normal, float(d), plane.n_inliers)
     return None
 
 
