@@ -496,10 +496,9 @@ def register(app: typer.Typer) -> None:
             _check_init_from(init_from, saved, ckpt)
             say = _stamped_log(console, log)
             spec = ClassifierSpec()
-            instances = build_instances(list(data), cache or data[0] / ".deformnet-cache",
-                                        crop_size=spec.crop_size, seed=seed, workers=workers,
-                                        log=say)
             cache_dir = cache or data[0] / ".deformnet-cache"
+            instances = build_instances(list(data), cache_dir, crop_size=spec.crop_size,
+                                        seed=seed, workers=workers, log=say)
             if proposals:
                 extra = build_proposal_instances(
                     list(data), cache_dir.with_name(cache_dir.name + "-proposals"),

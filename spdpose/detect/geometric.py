@@ -370,12 +370,12 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             rejected.append((seg, why))
         else:
             kept.append(seg)
-    scenery = np.zeros(geo.valid.size, bool)
+    scenery = np.zeros(geo.valid.shape, bool)
     for seg, why in rejected:
         if why in (TOO_WIDE, TOO_TALL):
-            scenery[seg.pixels] = True
+            scenery.flat[seg.pixels] = True
     for seg in kept:
-        seg.step_m = step_height(seg, geo, scenery.reshape(geo.valid.shape))
+        seg.step_m = step_height(seg, geo, scenery)
     return kept, rejected
 
 

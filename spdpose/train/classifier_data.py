@@ -26,12 +26,9 @@ from spdpose.detect.geometric import GeometricSettings, propose
 from spdpose.errors import InputError
 from spdpose.train.deformnet_data import (
     InstanceSet,
+    cached_cut,
     cut_instance,
-    map_frames,
-    open_cache,
     read_labelled_frame,
-    save_cache,
-    scene_stems,
 )
 
 #: ``cat_ids`` of a proposal that is no labelled object.
@@ -152,26 +149,11 @@ def build_proposal_instances(folders: list[Path], cache: Path, *, crop_size: int
         crop_size, max_points: as :func:`spdpose.train.deformnet_data.build_instances`.
         settings: the detector's (default: the shipped ones).
     """
-    stems = [(f, s) for f in folders for s in scene_stems(f)]
-    if not stems:
-        raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
     settings = settings or GeometricSettings()
     key = {"version": CACHE_VERSION, "crop_size": crop_size, "max_points": max_points,
-           "seed": seed, "detector": json.loads(json.dumps(asdict(settings))),
-           "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
-    cached = open_cache(cache, key, FIELDS, log)
-    if cached is not None:
-        return ClassifierSet(**cached)
-    jobs = [(str(f), s, crop_size, max_points, seed, settings) for f, s in stems]
-    per_frame, skipped = map_frames(
-        _frame_proposals, jobs, workers=workers, log=log,
-        progress=lambda n, done: f"proposals of {n}/{len(jobs)} frames, "
-                                 f"{sum(map(len, done))} instances")
-    items = [it for frame_items in per_frame for it in frame_items]
-    if not items:
-        raise InputError(folders[0], "the geometric detector proposed nothing usable")
-    data = ClassifierSet(**{k: np.stack([it[k] for it in items]) for k in FIELDS})
-    save_cache(cache, {k: getattr(data, k) for k in FIELDS},
-               {"key": key, "instances": len(data), "negatives": data.negatives,
-                "skipped_frames": skipped})
-    return data
+           "seed": seed, "detector": json.loads(json.dumps(asdict(settings)))}
+    return ClassifierSet(**cached_cut(
+        folders, cache, key, FIELDS, _frame_proposals, (crop_size, max_points, seed, settings),
+        workers=workers, log=log, verb="proposals of",
+        nothing="the geometric detector proposed nothing usable",
+        index=lambda arrays: {"negatives": int((arrays["cat_ids"] == NO_CATEGORY).sum())}))

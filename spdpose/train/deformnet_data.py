@@ -258,6 +258,45 @@ def scene_stems(folder: Path) -> list[str]:
     return sorted(p.name[: -len("_label.json")] for p in folder.glob("*_label.json"))
 
 
+def cached_cut(folders: list[Path], cache: Path, key: dict, fields: tuple[str, ...], work,
+               job: tuple, *, workers: int = 1, log=None, verb: str = "cut",
+               nothing: str = "no instance with enough valid pixels", index=None
+               ) -> dict[str, np.ndarray]:
+    """A training cache of scene folders' frames: loaded when ``cache`` was cut with the same
+    ``key`` and frames, else cut again by ``work`` in worker processes (:func:`map_frames`).
+
+    Args:
+        key: what the cut depends on besides the frames (saved as the cache's key with them).
+        fields: the arrays each instance ``work`` returns has, stacked and saved.
+        work: picklable ``work((folder, stem, *job)) -> (instances, problem)``.
+        verb: the progress line's, ``<verb> N/M frames, K instances``.
+        nothing: the error when no frame gives an instance.
+        index: ``index(arrays) -> dict``, more counts for ``cache.json``.
+
+    Returns:
+        The arrays by field name.
+    """
+    stems = [(f, s) for f in folders for s in scene_stems(f)]
+    if not stems:
+        raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
+    key = {**key, "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
+    cached = open_cache(cache, key, fields, log)
+    if cached is not None:
+        return cached
+    jobs = [(str(f), s, *job) for f, s in stems]
+    per_frame, skipped = map_frames(
+        work, jobs, workers=workers, log=log,
+        progress=lambda n, done: f"{verb} {n}/{len(jobs)} frames, {sum(map(len, done))} instances")
+    items = [it for frame_items in per_frame for it in frame_items]
+    if not items:
+        raise InputError(folders[0], nothing)
+    arrays = {k: np.stack([it[k] for it in items]) for k in fields}
+    save_cache(cache, arrays, {"key": key, "instances": len(items),
+                               **(index(arrays) if index is not None else {}),
+                               "skipped_frames": skipped})
+    return arrays
+
+
 def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_points: int = 2048,
                     seed: int = 0, workers: int = 1, log=None) -> InstanceSet:
     """Cut the instances of scene folders into ``cache`` (or load it when it matches).
@@ -268,22 +307,7 @@ def build_instances(folders: list[Path], cache: Path, *, crop_size: int, max_poi
         crop_size: side of the colour crops, px.
         max_points: valid pixels kept per instance (a random subset when there are more).
     """
-    stems = [(f, s) for f in folders for s in scene_stems(f)]
-    if not stems:
-        raise InputError(folders[0] if folders else None, "no labelled frames (*_label.json)")
     key = {"version": CACHE_VERSION, "crop_size": crop_size, "max_points": max_points,
-           "seed": seed, "frames": [f"{f.resolve()}/{s}" for f, s in stems]}
-    cached = open_cache(cache, key, FIELDS, log)
-    if cached is not None:
-        return InstanceSet(**cached)
-    jobs = [(str(f), s, crop_size, max_points, seed) for f, s in stems]
-    per_frame, skipped = map_frames(
-        _frame_instances, jobs, workers=workers, log=log,
-        progress=lambda n, done: f"cut {n}/{len(jobs)} frames, {sum(map(len, done))} instances")
-    items = [it for frame_items in per_frame for it in frame_items]
-    if not items:
-        raise InputError(folders[0], "no instance with enough valid pixels")
-    data = InstanceSet(**{k: np.stack([it[k] for it in items]) for k in FIELDS})
-    save_cache(cache, {k: getattr(data, k) for k in FIELDS},
-               {"key": key, "instances": len(data), "skipped_frames": skipped})
-    return data
+           "seed": seed}
+    return InstanceSet(**cached_cut(folders, cache, key, FIELDS, _frame_instances,
+                                    (crop_size, max_points, seed), workers=workers, log=log))
