@@ -407,7 +407,7 @@ def test_scene5_frame_detections(detector):
         if hits:
             used.add(hits[0])
             right += 1
-    assert right >= 5  # of 6: measured 5 (the small white bottle is taken for a can)
+    assert right >= 5  # of 6: measured 5 (the small white bottle is taken for a mug)
     # False: on no object, whatever the category (measured 0; 1, the books, with the
     # segmenter's classifier).
     false = [d for d in dets if all(iou(d.mask & valid, m) < 0.5 for _, m in truth)]
