@@ -100,6 +100,9 @@ class GeometricSettings:
         flat_ratio, board_max_m: a piece whose thinnest extent is below flat_ratio times its
             middle one (at least 8 cm), and whose largest is below board_max_m, is a standing
             board (a laptop's screen is larger).
+        lying_cos: a flat piece whose thinnest axis has a |cos| with the table's normal above
+            this (within about 25 degrees of it) lies on the table (a keyboard seen with its
+            lid edge-on, a book): it is no standing board and no lid.
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
@@ -128,11 +131,12 @@ class GeometricSettings:
     max_width_m: float = 0.55
     min_pixels: int = 4
     min_points: int = 40
-    min_top_m: float = 0.03
+    min_top_m: float = 0.022
     max_top_m: float = 0.42
     max_base_m: float = 0.04
     flat_ratio: float = 0.17
     board_max_m: float = 0.2
+    lying_cos: float = 0.9
     grow_px: int = 2
     keyboard_min_m: float = 0.004
     categoriser: str = "size"
@@ -174,7 +178,8 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
     if len(seg.points) >= s.min_points and seg.top >= s.min_top_m:
         e = seg.extents
         # A board is wide both ways and thin; a bottle's or can's visible half is not.
-        if e[2] < s.flat_ratio * e[1] and e[1] >= 0.08 and e[0] < s.board_max_m:
+        if (e[2] < s.flat_ratio * e[1] and e[1] >= 0.08 and e[0] < s.board_max_m
+                and seg.tilt_cos < s.lying_cos):
             return "a standing flat board"
     return None
 
@@ -342,7 +347,8 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             pieces.append(seg)
     merged = merge_segments(pieces)
     for k, seg in enumerate(merged):
-        if seg is not None and is_lid(seg, min_length_m=s.board_max_m, flat_ratio=s.flat_ratio):
+        if seg is not None and is_lid(seg, min_length_m=s.board_max_m, flat_ratio=s.flat_ratio,
+                                      lying_cos=s.lying_cos):
             # Other objects standing in front of or behind the lid are no keyboard (pieces of
             # the keyboard itself are low: most of their points within 1.5 cm of the table).
             others = np.zeros(geo.valid.size, bool)

@@ -18,12 +18,15 @@ from spdpose.detect.segments import SceneGeometry, Segment, join, plane_basis
 from spdpose.geometry.camera import project
 
 
-def is_lid(seg: Segment, *, min_length_m: float, flat_ratio: float) -> bool:
+def is_lid(seg: Segment, *, min_length_m: float, flat_ratio: float, lying_cos: float) -> bool:
     """Whether a segment looks like a laptop's open lid alone: flat (its thinnest extent below
-    ``flat_ratio`` times its middle one), at least ``min_length_m`` long, standing on the table.
+    ``flat_ratio`` times its middle one), at least ``min_length_m`` long, standing on the table
+    (its base on it, and its thinnest axis no nearer to the table's normal than ``lying_cos``,
+    a |cos|: a piece lying flat is no lid).
     """
     e = seg.extents
-    return bool(e[0] >= min_length_m and e[2] < flat_ratio * e[1] and seg.base < 0.03)
+    return bool(e[0] >= min_length_m and e[2] < flat_ratio * e[1] and seg.base < 0.03
+                and seg.tilt_cos < lying_cos)
 
 
 def keyboard_pixels(lid: Segment, geo: SceneGeometry, *, min_height_m: float,

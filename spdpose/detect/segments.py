@@ -291,6 +291,19 @@ class Segment:
         lo, hi = percentiles(proj, (2, 98))
         return hi - lo
 
+    @cached_property
+    def tilt_cos(self) -> float:
+        """|cos| of the angle between the segment's thinnest principal axis and the table's
+        normal: near 1 for a piece lying flat (a keyboard, a book), near 0 for one standing
+        (a board, a laptop's lid).
+        """
+        # xy and heights are the points in a frame of the table (a rigid motion of the camera
+        # frame), so the height component of an axis there is its cosine with the normal.
+        local = np.column_stack([self.xy, self.heights])
+        c = local - local.mean(axis=0)
+        _, vecs = np.linalg.eigh(c.T @ c)
+        return float(abs(vecs[2, 0]))
+
 
 def segments_of(labels: np.ndarray, points: np.ndarray, heights: np.ndarray,
                 support: ScenePlane, min_pixels: int) -> list[Segment]:

@@ -229,6 +229,18 @@ def test_flat_things_on_the_table_are_dropped(detector):
     assert detector.propose(depth, CAMERA) == []
 
 
+def test_low_objects_are_proposed(detector):
+    # A shallow bowl 2.6 cm tall, and a laptop's base lying flat (35 x 25 cm, 2.5 cm) whose lid
+    # the camera sees edge-on: flat and wide, but lying, so no standing board or lid.
+    shapes = [Cup(-0.2, -0.05, 0.06, 0.026), Block(0.15, 0.05, 0.175, 0.125, 0.025)]
+    depth, ids = render(shapes)
+    proposals = detector.propose(depth, CAMERA)
+    assert len(proposals) == 2
+    assert min(matched([m for m, _ in proposals], ids, 2)) >= 0.8
+    base = max((seg for _, seg in proposals), key=lambda g: g.diam)
+    assert base.tilt_cos > 0.99
+
+
 def test_no_plane_raises(detector):
     # The camera looks at a wall: no plane faces up.
     depth, _ = render([], table=False, wall_z=0.5)

@@ -1,6 +1,6 @@
 """The geometric detector's segment arithmetic against independent computations: percentiles
 against numpy's, near pairs against a loop over the pairs, the bounding-box shortcut of the gap
-test against the distance itself.
+test against the distance itself, a board's tilt against the angle it was built at.
 """
 
 import numpy as np
@@ -47,3 +47,16 @@ def test_gap_above_agrees_with_the_gap():
                      + rng.uniform(-0.15, 0.15, 3))
         for d in (0.01, 0.04, 0.08):
             assert gap_above(a, b, d) == (gap(a, b) >= d)
+
+
+def test_tilt_cos_is_the_cosine_of_a_boards_tilt():
+    # A 30 x 20 cm board 4 mm thick, its thin axis tilted by a known angle from the table's
+    # normal (y in the table frame: _segment's heights are y, its footprint x and z).
+    rng = np.random.default_rng(2)
+    flat = rng.uniform(-0.5, 0.5, (3000, 3)) * np.array([0.3, 0.004, 0.2])
+    for deg in (0.0, 30.0, 60.0, 90.0):
+        a = np.radians(deg)
+        tilt = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)],
+                         [0.0, np.sin(a), np.cos(a)]])
+        seg = _segment(flat @ tilt.T + np.array([0.0, 0.2, 0.0]))
+        assert abs(seg.tilt_cos - abs(np.cos(a))) < 0.01

@@ -187,7 +187,7 @@ def test_bundled_segmenter_loads_into_pytorch_for_training():
     assert np.abs(got[1] - bnd.numpy()).max() < 1e-4
 
 
-def test_bundled_classifier_loads_into_pytorch_for_training(tmp_path):
+def test_bundled_classifier_loads_into_pytorch_for_training():
     """The bundled classifier's weights in PyTorch compute what the file computes on the example
     frame's labelled instances, and give each its labelled category.
     """
@@ -204,13 +204,11 @@ def test_bundled_classifier_loads_into_pytorch_for_training(tmp_path):
     net = InstanceClassifierNet(len(CATEGORIES))
     load_onnx_weights(net, clf.path, classifier_trace(clf.spec))
     net.eval()
-    # The example frame's masks: the generator makes the same frame again (README there).
-    res = run_cli("synth", tmp_path, "--start", "7", "--frames", "1", "--seed", "2028", "-q")
-    assert res.exit_code == 0, res.stderr
+    # The example frame's instance masks, as generator 1.1 wrote them with the frame (README
+    # there); kept apart from the frame so that predict still detects by itself.
     rgb = read_rgb(FRAME / "0007_color.png")
-    assert np.array_equal(read_rgb(tmp_path / "0007_color.png"), rgb)
     depth = read_depth(FRAME / "0007_depth.png").metres
-    ids = read_instance_mask(tmp_path / "0007_mask.png")
+    ids = read_instance_mask(ROOT / "tests" / "data" / "example_0007_mask.png")
     intr = load_intrinsics(FRAME / "intrinsics.json")
     label = json.loads((FRAME / "0007_label.json").read_text())
     images, shapes, truth = [], [], []
