@@ -104,6 +104,8 @@ class GeometricSettings:
             this (within about 25 degrees of it) lies on the table (a keyboard seen with its
             lid edge-on, a book): it is no standing board and no lid.
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
+        floor_min_m: a bowl's mask also fills its outline with the points more than this over
+            the table (its floor, too low to be a candidate); None: it does not.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
         footprint: how a segment is split into the objects its footprint on the table
@@ -137,6 +139,7 @@ class GeometricSettings:
     flat_ratio: float = 0.17
     board_max_m: float = 0.2
     lying_cos: float = 0.9
+    floor_min_m: float | None = 0.004
     grow_px: int = 2
     keyboard_min_m: float = 0.004
     categoriser: str = "size"
@@ -437,11 +440,36 @@ def propose(depth_m: np.ndarray, intrinsics: Intrinsics, s: GeometricSettings
     free = geo.candidate & ~claimed
     for seg in sorted(kept, key=lambda g: -len(g.pixels)):
         mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px, free)
-        if st > 1:
-            mask = cv2.resize(mask.astype(np.uint8), (depth_m.shape[1], depth_m.shape[0]),
-                              interpolation=cv2.INTER_NEAREST).astype(bool)
-        out.append((mask, seg))
-    return out, {"support": geo.support, "walls": geo.walls, "rejected": rejected}
+        out.append((full_resolution(mask, depth_m.shape), seg))
+    return out, {"support": geo.support, "walls": geo.walls, "rejected": rejected,
+                 "geometry": geo, "claimed": claimed}
+
+
+def full_resolution(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A working-resolution mask at the frame's ``shape`` (H, W), bool."""
+    if mask.shape == tuple(shape):
+        return mask
+    return cv2.resize(mask.astype(np.uint8), (shape[1], shape[0]),
+                      interpolation=cv2.INTER_NEAREST).astype(bool)
+
+
+def bowl_mask(seg: Segment, geo: SceneGeometry, claimed: np.ndarray, s: GeometricSettings,
+              shape: tuple[int, int]) -> np.ndarray:
+    """The mask of a segment taken for a bowl: its outline filled also with the points of its
+    floor, which lies less than a centimetre over the table (no candidate) and would leave the
+    network a bowl without a bottom (a box too low and too far off).
+
+    Args:
+        claimed: (h, w) bool at the working resolution, the pixels of every proposal.
+        shape: the frame's (H, W).
+
+    Returns:
+        (H, W) bool.
+    """
+    floor = geo.valid & (geo.heights > s.floor_min_m)
+    mask = instance_mask(seg, geo.candidate, geo.valid, s.grow_px,
+                         (geo.candidate | floor) & ~claimed)
+    return full_resolution(mask, shape)
 
 
 class GeometricDetector:
@@ -530,6 +558,10 @@ class GeometricDetector:
             if score < score_threshold:
                 rejected.append((seg, f"no category ({category} {score:.2f})"))
                 continue
+            if category == "bowl" and self.settings.floor_min_m is not None:
+                mask = bowl_mask(seg, self.last["geometry"], self.last["claimed"],
+                                 self.settings, depth_m.shape)
+                det = replace(det, mask=mask, bbox=mask_bbox(mask))
             out.append(replace(det, category=category, score=score))
         out.sort(key=lambda d: -d.score)
         return [replace(d, instance_id=k) for k, d in enumerate(out[:max_objects], start=1)]

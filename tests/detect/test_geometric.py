@@ -15,6 +15,7 @@ from spdpose.detect.detection import Detection, detections_from_files
 from spdpose.detect.geometric import (
     GeometricDetector,
     NoSupportPlane,
+    bowl_mask,
     scene_geometry,
     segment_of_mask,
     working_frame,
@@ -239,6 +240,20 @@ def test_low_objects_are_proposed(detector):
     assert min(matched([m for m, _ in proposals], ids, 2)) >= 0.8
     base = max((seg for _, seg in proposals), key=lambda g: g.diam)
     assert base.tilt_cos > 0.99
+
+
+def test_a_bowls_mask_takes_its_floor(detector):
+    # A bowl 18 cm wide whose inner floor lies 5 mm over the table: no candidate, so the
+    # proposal is its wall alone (IoU 0.57 with the truth); taken for a bowl, its mask is
+    # filled with the floor (0.96), and no table pixel around it.
+    depth, ids = render([Cup(0.0, 0.0, 0.09, 0.06, floor=0.005)])
+    ((mask, seg),) = detector.propose(depth, CAMERA)
+    truth = ids == 1
+    filled = bowl_mask(seg, detector.last["geometry"], detector.last["claimed"],
+                       detector.settings, depth.shape)
+    assert iou(mask, truth) < 0.65
+    assert iou(filled, truth) > 0.9
+    assert (filled & ~truth).sum() < 0.01 * truth.sum()
 
 
 def test_no_plane_raises(detector):
