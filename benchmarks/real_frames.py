@@ -3,7 +3,8 @@
     python benchmarks/real_frames.py [--refine none --refine icp] [--model FILE.onnx]
                                      [--shared ../shared/data] [--json OUT.json]
 
-Two frames, correct masks, each ``--refine`` value side by side:
+Two frames, correct masks (and, on scene 5, the reference's Mask R-CNN detections and the
+default detector's), each ``--refine`` value side by side:
 - ``real275-scene5-0001`` has ground-truth poses. Its masks are derived from the ground-truth boxes
   and the depth (:func:`spdpose.evaluation.gt_masks.masks_from_boxes`); each object gets its
   rotation error (y-axis angle for bottles, bowls, cans), translation error, size error and 3D
@@ -42,14 +43,17 @@ def scene5(predictor: Predictor, folder: Path, detections: str = "gt") -> dict:
     """Per-object errors on the frame with ground truth.
 
     Args:
-        detections: ``gt`` (masks from the ground-truth boxes) or ``mrcnn`` (the reference's
-            Mask R-CNN detections, all of them, as the reference evaluates).
+        detections: ``gt`` (masks from the ground-truth boxes), ``mrcnn`` (the reference's
+            Mask R-CNN detections, all of them, as the reference evaluates) or ``default``
+            (what the predictor's default detector finds in the frame).
     """
     frame = load_frame(folder / "0001_color.png", folder / "0001_depth.png", preset("real275"))
     label = load_pickle(folder / "0001_label.pkl")
     gt = nocs_label_instances(label, str(folder / "0001_label.pkl"))
     if detections == "mrcnn":
         dets = load_detections(folder / "0001_mrcnn.pkl", (frame.height, frame.width))
+    elif detections == "default":
+        dets = None
     else:
         ids = masks_from_boxes(frame.depth.metres, frame.intrinsics, label["poses"],
                                label["size"])
@@ -109,9 +113,11 @@ def main() -> None:  # noqa: D103
         results[refine] = {
             "scene5-0001": scene5(predictor, real / "real275-scene5-0001"),
             "scene5-0001-mrcnn": scene5(predictor, real / "real275-scene5-0001", "mrcnn"),
+            "scene5-0001-default": scene5(predictor, real / "real275-scene5-0001", "default"),
             "cppf-demo": cppf(predictor, real / "real275-cppf-demo")}
     for key, title in (("scene5-0001", "masks from the ground-truth boxes"),
-                       ("scene5-0001-mrcnn", "the reference's Mask R-CNN detections")):
+                       ("scene5-0001-mrcnn", "the reference's Mask R-CNN detections"),
+                       ("scene5-0001-default", "the default detector's detections")):
         print(f"real275-scene5-0001, {title}: rotation error (deg), translation error (cm), "
               "size error, 3D IoU per ground-truth object; * = refinement accepted")
         for refine, res in results.items():
