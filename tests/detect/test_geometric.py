@@ -363,8 +363,8 @@ def test_categoriser_on_heldout_synthetic_views(detector, heldout_frames):
 
 def test_detections_on_heldout_synthetic_reject_scenery(detector, heldout_frames):
     # The scenes' cones, boxes and tubes stand on the table too; the detector's classifier
-    # learnt them as no category. Measured on these six frames: 17 of the 21 standing objects
-    # found with the right category, 6 false objects (13 with the segmenter's classifier).
+    # learnt them as no category. Measured on these six frames: 18 of the 21 standing objects
+    # found with the right category, 6 false objects (16 with the segmenter's classifier).
     right = total = false = 0
     for frame, objs in heldout_frames:
         dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
@@ -383,7 +383,7 @@ def test_proposals_on_heldout_synthetic(detector, heldout_frames):
         for _, mask in objs:
             total += 1
             found += max((iou(m, mask) for m in masks), default=0.0) >= 0.5
-    assert found / total >= 0.7  # measured on the 60 frames of the benchmark: 0.87
+    assert found / total >= 0.7  # measured on the 60 frames of the benchmark: 0.92
 
 
 def cppf_frame():
