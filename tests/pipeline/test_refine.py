@@ -182,13 +182,33 @@ def _cli_doc(*extra: str) -> dict:
     return json.loads(res.stdout)
 
 
+def _same(a, b, path: str = "") -> None:
+    """Documents equal: every key, string and integer exactly, floats to 1e-6 (relative or
+    absolute: a micrometre, a micro-radian), as the network's float32 sums differ in the last
+    bits between onnxruntime and numpy releases."""
+    assert type(a) is type(b) or {type(a), type(b)} <= {int, float}, path
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _same(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{k}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-6, abs=1e-6), path
+    else:
+        assert a == b, path
+
+
 def test_refine_none_reproduces_the_paper_pipeline_exactly():
-    # The objects that the pipeline wrote before refinement existed (same frame, models, seed).
+    # The objects that the pipeline wrote before refinement existed (same frame, models, seed):
+    # the same instances, points, categories and boxes, the same poses up to float rounding.
     golden = json.loads((ROOT / "tests/data/example_0007_before_refinement.json").read_text())
     doc = _cli_doc("--refine", "none")
     assert doc["refine"] == "none"
     assert all(o.pop("refinement") is None for o in doc["objects"])
-    assert doc["objects"] == golden["objects"]
+    _same(doc["objects"], golden["objects"])
 
 
 def test_refined_documents_record_what_refinement_did():
