@@ -325,6 +325,11 @@ def split_footprint(seg: Segment, s: GeometricSettings) -> list[Segment]:
     """
     if len(seg.points) < s.min_points or seg.top > s.max_top_m or seg.diam > s.max_width_m:
         return [seg]
+    e = seg.extents
+    if e[2] < s.flat_ratio * e[1] and seg.tilt_cos < s.lying_cos:
+        # A standing flat piece is one board or lid (objects side by side are not flat
+        # together); its footprint, a leaning lid's shadow on the table, would split it.
+        return [seg]
     parts = footprint_parts(seg.xy, s.footprint)
     if parts.max() == 0:
         return [seg]

@@ -256,6 +256,22 @@ def test_a_bowls_mask_takes_its_floor(detector):
     assert (filled & ~truth).sum() < 0.01 * truth.sum()
 
 
+def test_a_leaning_lid_is_one_piece(detector, tmp_path):
+    # Frames 42 and 75 of seed 98: an open laptop whose keyboard lies under a centimetre over
+    # the table, so its lid stands out alone; the lid's footprint (its shadow on the table)
+    # used to split it into two or three pieces, each then taken for a board.
+    for k in (42, 75):
+        generate_scenes(tmp_path, GeneratorConfig(preset("camera25"), seed=98), frames=1, start=k)
+        label = json.loads((tmp_path / f"{k:04d}_label.json").read_text())
+        frame = load_frame(tmp_path / f"{k:04d}_color.png", tmp_path / f"{k:04d}_depth.png",
+                           Intrinsics(**label["intrinsics"]))
+        ids = read_instance_mask(tmp_path / f"{k:04d}_mask.png")
+        laptop = next(i["instance_id"] for i in label["instances"] if i["category"] == "laptop")
+        dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+        best = max(dets, key=lambda d: iou(d.mask, ids == laptop))
+        assert best.category == "laptop" and iou(best.mask, ids == laptop) > 0.8, k
+
+
 def test_no_plane_raises(detector):
     # The camera looks at a wall: no plane faces up.
     depth, _ = render([], table=False, wall_z=0.5)
