@@ -19,6 +19,8 @@ Steps (:class:`GeometricSettings` holds every threshold):
    depth holes inside its outline) gets its category from the instance classifier's
    probabilities times a metric size likelihood (:mod:`spdpose.detect.categorise`); an instance
    whose score is below the threshold is rejected (a box, a book), not forced into a category.
+   Detections of one category that are pieces of one object are joined; a bowl's mask gets
+   its floor, too low over the table to be a candidate.
 
 When no support plane is found the detector cannot say anything: :meth:`detect` raises
 :class:`NoSupportPlane`, so that the caller can warn and use another detector.
@@ -45,6 +47,7 @@ from spdpose.detect.segments import (
     candidate_pixels,
     clusters,
     grid_clusters,
+    join,
     merge_segments,
     pixel_points,
     plane_basis,
@@ -103,6 +106,8 @@ class GeometricSettings:
         lying_cos: a flat piece whose thinnest axis has a |cos| with the table's normal above
             this (within about 25 degrees of it) lies on the table (a keyboard seen with its
             lid edge-on, a book): it is no standing board and no lid.
+        merge_pieces: detections of one category that are pieces of one object are joined
+            (:func:`merge_pieces`).
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
         floor_min_m: a bowl's mask also fills its outline with the points more than this over
             the table (its floor, too low to be a candidate); None: it does not.
@@ -139,6 +144,7 @@ class GeometricSettings:
     flat_ratio: float = 0.17
     board_max_m: float = 0.2
     lying_cos: float = 0.9
+    merge_pieces: bool = True
     floor_min_m: float | None = 0.004
     grow_px: int = 2
     keyboard_min_m: float = 0.004
@@ -477,6 +483,45 @@ def bowl_mask(seg: Segment, geo: SceneGeometry, claimed: np.ndarray, s: Geometri
     return full_resolution(mask, shape)
 
 
+def merge_pieces(found: list[tuple[Detection, Segment]], s: GeometricSettings
+                 ) -> list[tuple[Detection, Segment]]:
+    """Detections that are pieces of one object, joined: of one category, touching in the
+    image, their joined footprint one object (:func:`footprint_parts`) and as plausible a size
+    for the category as the larger piece's (two bowls side by side are two footprints, two
+    cans side by side too wide for a can).
+
+    Args:
+        found: (detection, its segment) pairs, best score first.
+
+    Returns:
+        The pairs with the pieces joined (the mask their union, the score the better one).
+    """
+    found = list(found)
+    kernel = np.ones((5, 5), np.uint8)
+    i = 0
+    while i < len(found):
+        a, sa = found[i]
+        near = cv2.dilate(a.mask.astype(np.uint8), kernel).astype(bool)
+        for j in range(i + 1, len(found)):
+            b, sb = found[j]
+            if b.category != a.category or not (near & b.mask).any():
+                continue
+            both = replace(join(sa, sb), step_m=min(sa.step_m, sb.step_m))
+            if footprint_parts(both.xy, s.footprint).max() > 0:
+                continue
+            k = CATEGORIES.index(a.category)
+            like = [size_likelihoods(g.top - g.step_m, g.diam)[k] for g in (both, sa, sb)]
+            if like[0] < like[1 if len(sa.points) >= len(sb.points) else 2] - 1e-9:
+                continue
+            mask = a.mask | b.mask
+            found[i] = (replace(a, mask=mask, bbox=mask_bbox(mask)), both)
+            del found[j]
+            break
+        else:
+            i += 1
+    return found
+
+
 class GeometricDetector:
     """Objects standing on the support plane, categorised by the instance classifier.
 
@@ -567,6 +612,9 @@ class GeometricDetector:
                 mask = bowl_mask(seg, self.last["geometry"], self.last["claimed"],
                                  self.settings, depth_m.shape)
                 det = replace(det, mask=mask, bbox=mask_bbox(mask))
-            out.append(replace(det, category=category, score=score))
-        out.sort(key=lambda d: -d.score)
+            out.append((replace(det, category=category, score=score), seg))
+        out.sort(key=lambda p: -p[0].score)
+        if self.settings.merge_pieces:
+            out = merge_pieces(out, self.settings)
+        out = [d for d, _ in out]
         return [replace(d, instance_id=k) for k, d in enumerate(out[:max_objects], start=1)]

@@ -16,11 +16,14 @@ from spdpose.detect.geometric import (
     GeometricDetector,
     NoSupportPlane,
     bowl_mask,
+    full_resolution,
+    merge_pieces,
     scene_geometry,
     segment_of_mask,
     working_frame,
 )
 from spdpose.detect.planes import find_planes, support_and_walls
+from spdpose.detect.segments import subset
 from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.geometry.camera import Intrinsics, preset
 from spdpose.io.nocs_files import read_instance_mask
@@ -270,6 +273,26 @@ def test_a_leaning_lid_is_one_piece(detector, tmp_path):
         dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
         best = max(dets, key=lambda d: iou(d.mask, ids == laptop))
         assert best.category == "laptop" and iou(best.mask, ids == laptop) > 0.8, k
+
+
+def test_pieces_of_one_object_are_joined(detector):
+    # A can 12 cm tall cut at mid-height into two detections of "can": one object's pieces,
+    # joined into one (IoU 0.92 with the truth; the pieces 0.27 and 0.66). Two cans touching
+    # side by side are two footprints and stay two.
+    depth, ids = render([Cylinder(0.0, 0.0, 0.033, 0.12)])
+    ((_, seg),) = detector.propose(depth, CAMERA)
+    low = seg.heights < 0.06
+    pieces = []
+    for k, part in enumerate((subset(seg, low), subset(seg, ~low)), start=1):
+        mask = full_resolution(part.mask, depth.shape)
+        pieces.append((Detection(k, "can", 0.9 - 0.1 * k, mask, mask_bbox(mask)), part))
+    assert max(iou(d.mask, ids == 1) for d, _ in pieces) < 0.7
+    ((joined, _),) = merge_pieces(pieces, detector.settings)
+    assert iou(joined.mask, ids == 1) > 0.9 and joined.score == pieces[0][0].score
+    depth, ids = render([Cylinder(-0.034, 0.0, 0.033, 0.12), Cylinder(0.034, 0.0, 0.033, 0.12)])
+    two = [(Detection(k, "can", 0.9, m, mask_bbox(m)), g)
+           for k, (m, g) in enumerate(detector.propose(depth, CAMERA), start=1)]
+    assert len(two) == 2 and len(merge_pieces(two, detector.settings)) == 2
 
 
 def test_no_plane_raises(detector):
