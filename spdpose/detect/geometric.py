@@ -20,7 +20,8 @@ Steps (:class:`GeometricSettings` holds every threshold):
    probabilities times a metric size likelihood (:mod:`spdpose.detect.categorise`); an instance
    whose score is below the threshold is rejected (a box, a book), not forced into a category.
    Detections of one category that are pieces of one object are joined; a bowl's mask gets
-   its floor, too low over the table to be a candidate.
+   its floor and a laptop's the front of its keyboard, too low over the table to be
+   candidates.
 
 When no support plane is found the detector cannot say anything: :meth:`detect` raises
 :class:`NoSupportPlane`, so that the caller can warn and use another detector.
@@ -63,6 +64,8 @@ KIND = "geometric"
 #: Why a piece is scenery, not an object (what an object on a shelf may stand on).
 TOO_TALL = "too tall (a wall or furniture)"
 TOO_WIDE = "too wide"
+#: Categories whose masks take the low points inside their outline (:func:`floor_mask`).
+FLOORED = ("bowl", "laptop")
 
 
 class NoSupportPlane(InputError):
@@ -109,8 +112,9 @@ class GeometricSettings:
         merge_pieces: detections of one category that are pieces of one object are joined
             (:func:`merge_pieces`).
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
-        floor_min_m: a bowl's mask also fills its outline with the points more than this over
-            the table (its floor, too low to be a candidate); None: it does not.
+        floor_min_m: a bowl's or a laptop's mask also fills its outline with the points more
+            than this over the table (a bowl's floor, a keyboard's front: too low to be
+            candidates); None: it does not.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
         footprint: how a segment is split into the objects its footprint on the table
@@ -464,11 +468,12 @@ def full_resolution(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
                       interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
-def bowl_mask(seg: Segment, geo: SceneGeometry, claimed: np.ndarray, s: GeometricSettings,
-              shape: tuple[int, int]) -> np.ndarray:
-    """The mask of a segment taken for a bowl: its outline filled also with the points of its
-    floor, which lies less than a centimetre over the table (no candidate) and would leave the
-    network a bowl without a bottom (a box too low and too far off).
+def floor_mask(seg: Segment, geo: SceneGeometry, claimed: np.ndarray, s: GeometricSettings,
+               shape: tuple[int, int]) -> np.ndarray:
+    """The mask of a segment taken for a bowl or a laptop: its outline filled also with the
+    points less than a centimetre over the table (no candidates): a bowl's floor, the front of
+    a laptop's keyboard. Without them the network sees a bowl without a bottom, a lid without
+    its keyboard, and its box comes out too low or turned.
 
     Args:
         claimed: (h, w) bool at the working resolution, the pixels of every proposal.
@@ -608,9 +613,9 @@ class GeometricDetector:
             if score < score_threshold:
                 rejected.append((seg, f"no category ({category} {score:.2f})"))
                 continue
-            if category == "bowl" and self.settings.floor_min_m is not None:
-                mask = bowl_mask(seg, self.last["geometry"], self.last["claimed"],
-                                 self.settings, depth_m.shape)
+            if category in FLOORED and self.settings.floor_min_m is not None:
+                mask = floor_mask(seg, self.last["geometry"], self.last["claimed"],
+                                  self.settings, depth_m.shape)
                 det = replace(det, mask=mask, bbox=mask_bbox(mask))
             out.append((replace(det, category=category, score=score), seg))
         out.sort(key=lambda p: -p[0].score)

@@ -15,7 +15,7 @@ from spdpose.detect.detection import Detection, detections_from_files
 from spdpose.detect.geometric import (
     GeometricDetector,
     NoSupportPlane,
-    bowl_mask,
+    floor_mask,
     full_resolution,
     merge_pieces,
     scene_geometry,
@@ -252,8 +252,8 @@ def test_a_bowls_mask_takes_its_floor(detector):
     depth, ids = render([Cup(0.0, 0.0, 0.09, 0.06, floor=0.005)])
     ((mask, seg),) = detector.propose(depth, CAMERA)
     truth = ids == 1
-    filled = bowl_mask(seg, detector.last["geometry"], detector.last["claimed"],
-                       detector.settings, depth.shape)
+    filled = floor_mask(seg, detector.last["geometry"], detector.last["claimed"],
+                        detector.settings, depth.shape)
     assert iou(mask, truth) < 0.65
     assert iou(filled, truth) > 0.9
     assert (filled & ~truth).sum() < 0.01 * truth.sum()
