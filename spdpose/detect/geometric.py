@@ -53,6 +53,7 @@ from spdpose.detect.segments import (
     pixel_points,
     plane_basis,
     segments_of,
+    standing_flat,
     subset,
 )
 from spdpose.errors import InputError
@@ -191,8 +192,8 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
     if len(seg.points) >= s.min_points and seg.top >= s.min_top_m:
         e = seg.extents
         # A board is wide both ways and thin; a bottle's or can's visible half is not.
-        if (e[2] < s.flat_ratio * e[1] and e[1] >= 0.08 and e[0] < s.board_max_m
-                and seg.tilt_cos < s.lying_cos):
+        if (e[1] >= 0.08 and e[0] < s.board_max_m
+                and standing_flat(seg, s.flat_ratio, s.lying_cos)):
             return "a standing flat board"
     return None
 
@@ -335,8 +336,7 @@ def split_footprint(seg: Segment, s: GeometricSettings) -> list[Segment]:
     """
     if len(seg.points) < s.min_points or seg.top > s.max_top_m or seg.diam > s.max_width_m:
         return [seg]
-    e = seg.extents
-    if e[2] < s.flat_ratio * e[1] and seg.tilt_cos < s.lying_cos:
+    if standing_flat(seg, s.flat_ratio, s.lying_cos):
         # A standing flat piece is one board or lid (objects side by side are not flat
         # together); its footprint, a leaning lid's shadow on the table, would split it.
         return [seg]
@@ -515,8 +515,9 @@ def merge_pieces(found: list[tuple[Detection, Segment]], s: GeometricSettings
             if footprint_parts(both.xy, s.footprint).max() > 0:
                 continue
             k = CATEGORIES.index(a.category)
-            like = [size_likelihoods(g.top - g.step_m, g.diam)[k] for g in (both, sa, sb)]
-            if like[0] < like[1 if len(sa.points) >= len(sb.points) else 2] - 1e-9:
+            larger = sa if len(sa.points) >= len(sb.points) else sb
+            if (size_likelihoods(both.top - both.step_m, both.diam)[k]
+                    < size_likelihoods(larger.top - larger.step_m, larger.diam)[k] - 1e-9):
                 continue
             mask = a.mask | b.mask
             found[i] = (replace(a, mask=mask, bbox=mask_bbox(mask)), both)

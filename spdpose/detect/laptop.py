@@ -14,7 +14,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from spdpose.detect.segments import SceneGeometry, Segment, join, plane_basis
+from spdpose.detect.segments import SceneGeometry, Segment, join, plane_basis, standing_flat
 from spdpose.geometry.camera import project
 
 
@@ -24,9 +24,8 @@ def is_lid(seg: Segment, *, min_length_m: float, flat_ratio: float, lying_cos: f
     (its base on it, and its thinnest axis no nearer to the table's normal than ``lying_cos``,
     a |cos|: a piece lying flat is no lid).
     """
-    e = seg.extents
-    return bool(e[0] >= min_length_m and e[2] < flat_ratio * e[1] and seg.base < 0.03
-                and seg.tilt_cos < lying_cos)
+    return bool(seg.extents[0] >= min_length_m and seg.base < 0.03
+                and standing_flat(seg, flat_ratio, lying_cos))
 
 
 def keyboard_pixels(lid: Segment, geo: SceneGeometry, *, min_height_m: float,

@@ -384,6 +384,14 @@ def flat(seg: Segment, ratio: float = 0.15) -> bool:
     return bool(e[2] < ratio * e[1])
 
 
+def standing_flat(seg: Segment, ratio: float, lying_cos: float) -> bool:
+    """Whether the segment is a flat piece standing up (a board, a laptop's lid): :func:`flat`
+    with ``ratio``, its thinnest axis no nearer to the table's normal than ``lying_cos`` (a
+    |cos|: a piece lying on the table is no board).
+    """
+    return flat(seg, ratio) and seg.tilt_cos < lying_cos
+
+
 def same_object(a: Segment, b: Segment, *, gap_m: float = 0.04, growth_m: float = 0.015,
                 keyboard_gap_m: float = 0.06) -> bool:
     """Whether two segments are pieces of one object.
