@@ -218,6 +218,12 @@ def diameter(xy: np.ndarray) -> float:
     return float(hi - lo)
 
 
+#: A segment's base is at most the height that this many of its points lie below: a steep view of a
+#: tall object shows a sliver of its lower part, under 2 % of its pixels, that still reaches
+#: the table (a bottle seen from 60 degrees up).
+BASE_POINTS = 20
+
+
 @dataclass
 class Segment:
     """A group of candidate pixels: an object or a piece of one.
@@ -228,7 +234,8 @@ class Segment:
             coordinates, m (the footprint on the table).
         box: (y1, x1, y2, x2) pixel bounds, inclusive; diam: the footprint's robust diameter,
             m; top, base: the heights of its top and bottom (98th and 2nd percentiles: robust
-            to flying pixels), m.
+            to flying pixels; the base is the :data:`BASE_POINTS`-th lowest point's height
+            where that is lower), m.
         holes: flat indices of pixels without depth that belong to it too (a keyboard's).
         step_m: the height over the table of the scenery it stands on (a shelf, the table's
             back ledge), m; 0 on the table.
@@ -251,6 +258,9 @@ class Segment:
         self.box = (int(ys.min()), int(xs.min()), int(ys.max()), int(xs.max()))
         self.diam = diameter(self.xy)
         self.base, self.top = (float(v) for v in percentiles(self.heights, (2, 98)))
+        if len(self.heights) > BASE_POINTS:
+            self.base = min(self.base,
+                            float(np.partition(self.heights, BASE_POINTS)[BASE_POINTS]))
 
     @property
     def mask(self) -> np.ndarray:

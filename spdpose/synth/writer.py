@@ -17,7 +17,7 @@ from spdpose.io.nocs_files import MetaEntry, write_meta
 from spdpose.synth.mesh import Mesh
 
 #: Version of the generator; goes into every label (bump when outputs change for a seed).
-GENERATOR_VERSION = "1.2"
+GENERATOR_VERSION = "1.3"
 #: The label document's format tag.
 LABEL_FORMAT = "spdpose-synth-label/1"
 

@@ -259,6 +259,23 @@ def test_a_bowls_mask_takes_its_floor(detector):
     assert (filled & ~truth).sum() < 0.01 * truth.sum()
 
 
+def test_a_bottle_seen_from_above_stands_on_the_table(detector, tmp_path):
+    # Frame 46 of seed 40: a bottle seen steeply from above, its lower body under the
+    # shoulder's overhang; about 1 % of its pixels reach down to the table, so its 2nd
+    # percentile height (5 cm) said it stood on nothing, and it was dropped.
+    k = 46
+    generate_scenes(tmp_path, GeneratorConfig(preset("camera25"), seed=40), frames=1, start=k)
+    label = json.loads((tmp_path / f"{k:04d}_label.json").read_text())
+    frame = load_frame(tmp_path / f"{k:04d}_color.png", tmp_path / f"{k:04d}_depth.png",
+                       Intrinsics(**label["intrinsics"]))
+    ids = read_instance_mask(tmp_path / f"{k:04d}_mask.png")
+    bottle = next(i["instance_id"] for i in label["instances"] if i["category"] == "bottle")
+    proposals = detector.propose(frame.depth.metres, frame.intrinsics)
+    best = max(proposals, key=lambda p: iou(p[0], ids == bottle))
+    assert iou(best[0], ids == bottle) > 0.9
+    assert best[1].base < 0.03 and np.percentile(best[1].heights, 2) > 0.045
+
+
 def test_a_leaning_lid_is_one_piece(detector, tmp_path):
     # Frames 42 and 75 of seed 98: an open laptop whose keyboard lies under a centimetre over
     # the table, so its lid stands out alone; the lid's footprint (its shadow on the table)

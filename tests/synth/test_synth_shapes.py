@@ -60,11 +60,12 @@ def test_category_conventions():
         assert s.nocs_extent[0] == pytest.approx(s.nocs_extent[2], rel=0.02)  # round in xz
     for s in _shapes("bowl"):
         assert s.nocs_extent[0] > s.nocs_extent[1]  # wide
-    # Cans from food tins to tall drink cans (height over diameter 0.75-2.25), around the
-    # official prior's mean can (1.7); generator 1.1 drew none slenderer than 1.6.
+    # Cans from food tins to slim drink cans (height over diameter 0.75-3.0), around the
+    # official prior's mean can (1.7); generator 1.1 drew none slenderer than 1.6, 1.2 none
+    # slenderer than 2.25.
     ratios = np.array([s.nocs_extent[1] / s.nocs_extent[0] for s in _shapes("can", 40)])
-    assert ratios.min() >= 0.75 - 1e-9 and ratios.max() <= 2.25 + 1e-9
-    assert ratios.max() > 2.0 and ratios.min() < 1.0 and 1.4 < np.median(ratios) < 1.9
+    assert ratios.min() >= 0.75 - 1e-9 and ratios.max() <= 3.0 + 1e-9
+    assert ratios.max() > 2.6 and ratios.min() < 1.0 and 1.5 < np.median(ratios) < 2.2
     for s in _shapes("mug"):
         a, b = s.mesh.parts["handle"]
         handle = s.mesh.vertices[s.mesh.triangles[a:b].ravel()]
