@@ -114,8 +114,10 @@ class GeometricSettings:
             (:func:`merge_pieces`).
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
         floor_min_m: a bowl's or a laptop's mask also fills its outline with the points more
-            than this over the table (a bowl's floor, a keyboard's front: too low to be
-            candidates); None: it does not.
+            than this over the table (a bowl's floor, a keyboard's front, the lowest
+            millimetres of a wall: too low to be candidates; inside the outline of an upright
+            bowl or an open laptop every pixel is the object, so 0 takes them all); None: it
+            does not.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
         footprint: how a segment is split into the objects its footprint on the table
@@ -150,7 +152,7 @@ class GeometricSettings:
     board_max_m: float = 0.2
     lying_cos: float = 0.9
     merge_pieces: bool = True
-    floor_min_m: float | None = 0.004
+    floor_min_m: float | None = 0.0
     grow_px: int = 2
     keyboard_min_m: float = 0.004
     categoriser: str = "size"
@@ -472,7 +474,7 @@ def floor_mask(seg: Segment, geo: SceneGeometry, claimed: np.ndarray, s: Geometr
                shape: tuple[int, int]) -> np.ndarray:
     """The mask of a segment taken for a bowl or a laptop: its outline filled also with the
     points less than a centimetre over the table (no candidates): a bowl's floor, the front of
-    a laptop's keyboard. Without them the network sees a bowl without a bottom, a lid without
+    a laptop's keyboard, the wall's lowest millimetres. Without them the network sees a bowl without a bottom, a lid without
     its keyboard, and its box comes out too low or turned.
 
     Args:

@@ -245,11 +245,13 @@ def test_low_objects_are_proposed(detector):
     assert base.tilt_cos > 0.99
 
 
-def test_a_bowls_mask_takes_its_floor(detector):
-    # A bowl 18 cm wide whose inner floor lies 5 mm over the table: no candidate, so the
+@pytest.mark.parametrize("floor_m", [0.005, 0.002])
+def test_a_bowls_mask_takes_its_floor(detector, floor_m):
+    # A bowl 18 cm wide whose inner floor lies 5 or 2 mm over the table: no candidate, so the
     # proposal is its wall alone (IoU 0.57 with the truth); taken for a bowl, its mask is
-    # filled with the floor (0.96), and no table pixel around it.
-    depth, ids = render([Cup(0.0, 0.0, 0.09, 0.06, floor=0.005)])
+    # filled with the floor (0.96; with only the points 4 mm up, as before, 0.60 for the
+    # 2 mm floor), and no table pixel around it.
+    depth, ids = render([Cup(0.0, 0.0, 0.09, 0.06, floor=floor_m)])
     ((mask, seg),) = detector.propose(depth, CAMERA)
     truth = ids == 1
     filled = floor_mask(seg, detector.last["geometry"], detector.last["claimed"],
