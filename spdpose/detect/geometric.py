@@ -474,8 +474,8 @@ def floor_mask(seg: Segment, geo: SceneGeometry, claimed: np.ndarray, s: Geometr
                shape: tuple[int, int]) -> np.ndarray:
     """The mask of a segment taken for a bowl or a laptop: its outline filled also with the
     points less than a centimetre over the table (no candidates): a bowl's floor, the front of
-    a laptop's keyboard, the wall's lowest millimetres. Without them the network sees a bowl without a bottom, a lid without
-    its keyboard, and its box comes out too low or turned.
+    a laptop's keyboard, the wall's lowest millimetres. Without them the network sees a bowl
+    without a bottom, a lid without its keyboard, and its box comes out too low or turned.
 
     Args:
         claimed: (h, w) bool at the working resolution, the pixels of every proposal.
