@@ -41,7 +41,7 @@ from spdpose.detect.classifier import InstanceClassifier, load_classifier
 from spdpose.detect.detection import Detection
 from spdpose.detect.footprint import FootprintSettings, footprint_parts
 from spdpose.detect.laptop import is_lid, with_keyboard
-from spdpose.detect.planes import find_planes, support_and_walls
+from spdpose.detect.planes import find_planes, standing_extent, support_and_walls
 from spdpose.detect.segments import (
     SceneGeometry,
     Segment,
@@ -170,10 +170,13 @@ def scene_geometry(depth_m: np.ndarray, intrinsics: Intrinsics, s: GeometricSett
     points = pixel_points(depth_m, intrinsics)
     valid = (depth_m > 0) & (depth_m < s.max_depth_m)
     st = s.sample_stride
-    sample = points[::st, ::st][valid[::st, ::st]]
-    planes = find_planes(sample, distance_m=s.plane_distance_m, max_planes=s.max_planes,
-                         iterations=s.ransac_iterations, seed=s.seed)
-    support, walls = support_and_walls(planes, min_up=s.min_up, wall_extent_m=s.wall_extent_m)
+    grid, grid_valid = points[::st, ::st], valid[::st, ::st]
+    planes = find_planes(grid[grid_valid], distance_m=s.plane_distance_m,
+                         max_planes=s.max_planes, iterations=s.ransac_iterations, seed=s.seed)
+    support, walls = support_and_walls(
+        planes, min_up=s.min_up, wall_extent_m=s.wall_extent_m,
+        extent=lambda p, table: standing_extent(p, grid, grid_valid, table,
+                                                distance_m=s.plane_distance_m))
     if support is None:
         return None
     heights, candidate = candidate_pixels(

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 
@@ -138,18 +140,59 @@ def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 
     return planes
 
 
+def standing_extent(plane: ScenePlane, grid: np.ndarray, valid: np.ndarray,
+                    support: ScenePlane, *, distance_m: float = 0.012,
+                    above_m: float = 0.03) -> float:
+    """How far a plane stands over the table as one piece: the largest side (2nd-98th
+    percentile box) of the largest 8-connected region of grid points within ``distance_m`` of
+    the plane and more than ``above_m`` over the support.
+
+    A laptop's lid meets the table along its hinge, and its plane's inliers run on along that
+    line through the table and through whatever else happens to be coplanar; measured over all
+    of them a 30 cm lid can reach a wall's 0.8 m. A wall stands over the table as one wide
+    piece.
+
+    Args:
+        plane, support: the candidate wall and the table.
+        grid: (h, w, 3) float, points of a regular sub-sampling of the frame's pixels, m.
+        valid: (h, w) bool, where ``grid`` has depth.
+
+    Returns:
+        m; 0 when no point stands over the table.
+    """
+    pts = np.asarray(grid, np.float64)
+    near = valid & (np.abs(pts @ plane.normal + plane.offset) < distance_m)
+    near &= (pts @ support.normal + support.offset) > above_m
+    if near.sum() < 3:
+        return 0.0
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(near.astype(np.uint8), connectivity=8)
+    biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    sel = pts[labels == biggest]
+    if len(sel) < 3:
+        return 0.0
+    return float(np.max(np.percentile(sel, 98, axis=0) - np.percentile(sel, 2, axis=0)))
+
+
 def support_and_walls(planes: list[ScenePlane], *, min_up: float = 0.3,
-                      wall_extent_m: float = 0.8, same_deg: float = 20.0
+                      wall_extent_m: float = 0.8, same_deg: float = 20.0,
+                      extent: Callable[[ScenePlane, ScenePlane], float] | None = None
                       ) -> tuple[ScenePlane | None, list[ScenePlane]]:
     """The support plane (the largest plane facing up) and the walls (the other large planes
     that do not face up: :attr:`ScenePlane.up` below ``min_up`` and an extent of at least
     ``wall_extent_m``; smaller ones can be objects' faces, a laptop's screen).
+
+    Args:
+        extent: the extent of a candidate wall given the support (e.g.
+            :func:`standing_extent`), where its inliers' :attr:`ScenePlane.extent_m` is not
+            enough; asked only of planes whose ``extent_m`` is large enough.
     """
     up = [p for p in planes if p.up >= min_up]
     support = max(up, key=lambda p: p.n_inliers) if up else None
     walls: list[ScenePlane] = []
     for p in planes:
         if p.up >= min_up or p.extent_m < wall_extent_m:
+            continue
+        if extent is not None and support is not None and extent(p, support) < wall_extent_m:
             continue
         # RANSAC takes a noisy wall in two slices at a small angle; the second slice, extended,
         # would cut into the objects standing in front of the wall.

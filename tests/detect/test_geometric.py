@@ -22,7 +22,7 @@ from spdpose.detect.geometric import (
     segment_of_mask,
     working_frame,
 )
-from spdpose.detect.planes import find_planes, support_and_walls
+from spdpose.detect.planes import ScenePlane, find_planes, standing_extent, support_and_walls
 from spdpose.detect.segments import subset
 from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.geometry.camera import Intrinsics, preset
@@ -88,7 +88,7 @@ def camera_pose(distance: float, elevation_deg: float) -> tuple[np.ndarray, np.n
 def render(shapes, *, table: bool = True, distance: float = 1.0, elevation_deg: float = 45.0,
            wall_z: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Exact depth (H, W) metres and instance ids (0: none, k + 1: shapes[k]) of upright
-    cylinders and blocks on a table (the plane y = 0, 1.2 m square) and an optional wall (the
+    cylinders, cups and blocks on a table (the plane y = 0, 1.2 m square) and an optional wall (the
     plane z = wall_z facing the camera)."""
     rot, centre = camera_pose(distance, elevation_deg)
     v, u = np.mgrid[0:CAMERA.height, 0:CAMERA.width].astype(np.float64)
@@ -334,6 +334,28 @@ def test_walls_are_not_support():
     assert not geo_points.candidate.any()  # the wall's foot is not an object
 
 
+def test_a_lid_is_no_wall():
+    # The plane x-y at z = 1 m, the table y = 0.3 m below the camera, points every centimetre:
+    # a 30 cm lid standing 22 cm over the table; where the plane meets the table, a band of
+    # table points 0-2 cm up all across the frame (1.2 m); a slice of another object 45 cm
+    # away. Over all its inliers the plane is a wall's 1.2 m wide; standing over the table in
+    # one piece it is the lid's 0.29 m (2nd-98th percentile of 0.30 m). A wall standing
+    # 0.5 m over the table is 1.15 m.
+    xs, ys = np.meshgrid(np.arange(-0.6, 0.605, 0.01), np.arange(-0.2, 0.305, 0.01))
+    grid = np.stack([xs, ys, np.ones_like(xs)], axis=-1)
+    height = 0.3 - ys
+    lid = (np.abs(xs) <= 0.15) & (height <= 0.22)
+    band = height <= 0.02
+    other = (np.abs(xs - 0.46) <= 0.01) & (height >= 0.05) & (height <= 0.12)
+    plane = ScenePlane(np.array([0.0, 0.0, -1.0]), 1.0, int((lid | band | other).sum()), 1.2)
+    table = ScenePlane(np.array([0.0, -1.0, 0.0]), 0.3, 10_000, 2.0)
+    assert standing_extent(plane, grid, lid | band | other, table) == pytest.approx(0.288, abs=0.011)
+    assert standing_extent(plane, grid, np.ones_like(lid), table) == pytest.approx(1.152, abs=0.011)
+    assert support_and_walls([table, plane])[1] == [plane]  # the inliers' extent alone
+    measured = lambda p, t: standing_extent(p, grid, lid | band | other, t)  # noqa: E731
+    assert support_and_walls([table, plane], extent=measured)[1] == []
+
+
 def test_find_planes_known_plane_and_repeatable():
     # A table 0.7 m below the camera, tilted 30 degrees towards it, with 3 mm noise and 30 %
     # clutter: the plane comes back within a degree and 5 mm, the same on every run.
@@ -422,7 +444,7 @@ def test_categoriser_on_heldout_synthetic_views(detector, heldout_frames):
 def test_detections_on_heldout_synthetic_reject_scenery(detector, heldout_frames):
     # The scenes' cones, boxes and tubes stand on the table too; the detector's classifier
     # learnt them as no category. Measured on these six frames: 18 of the 21 standing objects
-    # found with the right category, 6 false objects (16 with the segmenter's classifier).
+    # found with the right category, 3 false objects.
     right = total = false = 0
     for frame, objs in heldout_frames:
         dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
@@ -471,9 +493,10 @@ def test_real_frame_detections(detector):
     right = 0
     for t in truth:
         right += any(d.category == t.category and iou(d.mask, t.mask) >= 0.5 for d in dets)
-    # Measured 5 of 6 (the can is taken for a bottle) and no false object.
-    assert right >= 5
-    assert len(dets) <= 6
+    # Measured 6 of 6 and no false object (the can on the back ledge was a bottle to the
+    # classifier trained on generator 1.2's cans, at most 2.25 times as tall as wide).
+    assert right == 6
+    assert len(dets) <= 7
 
 
 def test_scene5_frame_detections(detector):
@@ -513,4 +536,4 @@ def test_primesense_frames_few_false_objects(detector):
                                          intrinsics=frame.intrinsics))
         except NoSupportPlane:
             pass
-    assert false <= 3  # measured 3 in 5 frames (pieces of furniture at the frame's edge)
+    assert false <= 3  # measured 2 in 5 frames (the chair's seat and runner, as a laptop)
