@@ -261,20 +261,25 @@ def test_a_bowls_mask_takes_its_floor(detector, floor_m):
     assert (filled & ~truth).sum() < 0.01 * truth.sum()
 
 
+def synthetic_object(folder, seed: int, k: int, category: str):
+    """Frame ``k`` of generator seed ``seed`` and the true mask of its first ``category``."""
+    generate_scenes(folder, GeneratorConfig(preset("camera25"), seed=seed), frames=1, start=k)
+    label = json.loads((folder / f"{k:04d}_label.json").read_text())
+    frame = load_frame(folder / f"{k:04d}_color.png", folder / f"{k:04d}_depth.png",
+                       Intrinsics(**label["intrinsics"]))
+    ids = read_instance_mask(folder / f"{k:04d}_mask.png")
+    own = next(i["instance_id"] for i in label["instances"] if i["category"] == category)
+    return frame, ids == own
+
+
 def test_a_bottle_seen_from_above_stands_on_the_table(detector, tmp_path):
     # Frame 46 of seed 40: a bottle seen steeply from above, its lower body under the
     # shoulder's overhang; about 1 % of its pixels reach down to the table, so its 2nd
     # percentile height (5 cm) said it stood on nothing, and it was dropped.
-    k = 46
-    generate_scenes(tmp_path, GeneratorConfig(preset("camera25"), seed=40), frames=1, start=k)
-    label = json.loads((tmp_path / f"{k:04d}_label.json").read_text())
-    frame = load_frame(tmp_path / f"{k:04d}_color.png", tmp_path / f"{k:04d}_depth.png",
-                       Intrinsics(**label["intrinsics"]))
-    ids = read_instance_mask(tmp_path / f"{k:04d}_mask.png")
-    bottle = next(i["instance_id"] for i in label["instances"] if i["category"] == "bottle")
+    frame, truth = synthetic_object(tmp_path, 40, 46, "bottle")
     proposals = detector.propose(frame.depth.metres, frame.intrinsics)
-    best = max(proposals, key=lambda p: iou(p[0], ids == bottle))
-    assert iou(best[0], ids == bottle) > 0.9
+    best = max(proposals, key=lambda p: iou(p[0], truth))
+    assert iou(best[0], truth) > 0.9
     assert best[1].base < 0.03 and np.percentile(best[1].heights, 2) > 0.045
 
 
@@ -283,15 +288,10 @@ def test_a_leaning_lid_is_one_piece(detector, tmp_path):
     # the table, so its lid stands out alone; the lid's footprint (its shadow on the table)
     # used to split it into two or three pieces, each then taken for a board.
     for k in (42, 75):
-        generate_scenes(tmp_path, GeneratorConfig(preset("camera25"), seed=98), frames=1, start=k)
-        label = json.loads((tmp_path / f"{k:04d}_label.json").read_text())
-        frame = load_frame(tmp_path / f"{k:04d}_color.png", tmp_path / f"{k:04d}_depth.png",
-                           Intrinsics(**label["intrinsics"]))
-        ids = read_instance_mask(tmp_path / f"{k:04d}_mask.png")
-        laptop = next(i["instance_id"] for i in label["instances"] if i["category"] == "laptop")
+        frame, truth = synthetic_object(tmp_path, 98, k, "laptop")
         dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
-        best = max(dets, key=lambda d: iou(d.mask, ids == laptop))
-        assert best.category == "laptop" and iou(best.mask, ids == laptop) > 0.8, k
+        best = max(dets, key=lambda d: iou(d.mask, truth))
+        assert best.category == "laptop" and iou(best.mask, truth) > 0.8, k
 
 
 def test_pieces_of_one_object_are_joined(detector):
