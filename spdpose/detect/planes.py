@@ -102,6 +102,15 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int,
     return normals[best], float(offsets[best]), inliers
 
 
+def box_side(points: np.ndarray) -> float:
+    """The largest side of the points' robust box (2nd-98th percentile per axis), m.
+
+    Args:
+        points: (N, 3) float, m.
+    """
+    return float(np.max(np.percentile(points, 98, axis=0) - np.percentile(points, 2, axis=0)))
+
+
 def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 0.012,
                 min_fraction: float = 0.04, iterations: int = 400, seed: int = 0
                 ) -> list[ScenePlane]:
@@ -133,9 +142,7 @@ def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 
             break
         normal, offset = oriented(model_normal, model_offset)
         normal, offset = refit(pts[keep], normal, offset, distance_m)
-        sel = pts[keep[inliers]]
-        extent = float(np.max(np.percentile(sel, 98, axis=0) - np.percentile(sel, 2, axis=0)))
-        planes.append(ScenePlane(normal, offset, len(inliers), extent))
+        planes.append(ScenePlane(normal, offset, len(inliers), box_side(pts[keep[inliers]])))
         keep = np.delete(keep, inliers)
     return planes
 
@@ -143,8 +150,8 @@ def find_planes(points: np.ndarray, *, max_planes: int = 5, distance_m: float = 
 def standing_extent(plane: ScenePlane, grid: np.ndarray, valid: np.ndarray,
                     support: ScenePlane, *, distance_m: float = 0.012,
                     above_m: float = 0.03) -> float:
-    """How far a plane stands over the table as one piece: the largest side (2nd-98th
-    percentile box) of the largest 8-connected region of grid points within ``distance_m`` of
+    """How far a plane stands over the table as one piece: the :func:`box_side` of the largest
+    8-connected region of grid points within ``distance_m`` of
     the plane and more than ``above_m`` over the support.
 
     A laptop's lid meets the table along its hinge, and its plane's inliers run on along that
@@ -160,17 +167,13 @@ def standing_extent(plane: ScenePlane, grid: np.ndarray, valid: np.ndarray,
     Returns:
         m; 0 when no point stands over the table.
     """
-    pts = np.asarray(grid, np.float64)
-    near = valid & (np.abs(pts @ plane.normal + plane.offset) < distance_m)
-    near &= (pts @ support.normal + support.offset) > above_m
+    near = valid & (np.abs(plane.height(grid)) < distance_m) & (support.height(grid) > above_m)
     if near.sum() < 3:
         return 0.0
     _, labels, stats, _ = cv2.connectedComponentsWithStats(near.astype(np.uint8), connectivity=8)
     biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    sel = pts[labels == biggest]
-    if len(sel) < 3:
-        return 0.0
-    return float(np.max(np.percentile(sel, 98, axis=0) - np.percentile(sel, 2, axis=0)))
+    sel = np.asarray(grid, np.float64)[labels == biggest]
+    return box_side(sel) if len(sel) >= 3 else 0.0
 
 
 def support_and_walls(planes: list[ScenePlane], *, min_up: float = 0.3,
