@@ -65,6 +65,7 @@ KIND = "geometric"
 #: Why a piece is scenery, not an object (what an object on a shelf may stand on).
 TOO_TALL = "too tall (a wall or furniture)"
 TOO_WIDE = "too wide"
+BOARD = "a standing flat board"
 #: Categories whose masks take the low points inside their outline (:func:`floor_mask`).
 FLOORED = ("bowl", "laptop")
 
@@ -110,6 +111,10 @@ class GeometricSettings:
         lying_cos: a flat piece whose thinnest axis has a |cos| with the table's normal above
             this (within about 25 degrees of it) lies on the table (a keyboard seen with its
             lid edge-on, a book): it is no standing board and no lid.
+        lid_min_m: a standing flat piece at least this long is tested as a laptop's lid (a
+            keyboard in front of it, :func:`spdpose.detect.laptop.with_keyboard`): a board
+            shorter than ``board_max_m`` with one is a lid that the image's border or another
+            object cuts, or a small laptop's.
         merge_pieces: detections of one category that are pieces of one object are joined
             (:func:`merge_pieces`).
         grow_px: masks grow this many pixels over candidate pixels cut off by depth edges.
@@ -151,6 +156,7 @@ class GeometricSettings:
     flat_ratio: float = 0.17
     board_max_m: float = 0.2
     lying_cos: float = 0.9
+    lid_min_m: float = 0.12
     merge_pieces: bool = True
     floor_min_m: float | None = 0.0
     grow_px: int = 2
@@ -199,7 +205,7 @@ def not_a_piece(seg: Segment, s: GeometricSettings) -> str | None:
         # A board is wide both ways and thin; a bottle's or can's visible half is not.
         if (e[1] >= 0.08 and e[0] < s.board_max_m
                 and standing_flat(seg, s.flat_ratio, s.lying_cos)):
-            return "a standing flat board"
+            return BOARD
     return None
 
 
@@ -364,13 +370,17 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
     pieces = []
     for seg in segs:
         why = not_a_piece(seg, s)
+        if (why == BOARD and is_lid(seg, min_length_m=s.lid_min_m, flat_ratio=s.flat_ratio,
+                                    lying_cos=s.lying_cos)
+                and with_keyboard(seg, geo, min_height_m=s.keyboard_min_m) is not None):
+            why = None  # a lid seen in part: it gets its keyboard once the pieces are joined
         if why:
             rejected.append((seg, why))
         else:
             pieces.append(seg)
     merged = merge_segments(pieces)
     for k, seg in enumerate(merged):
-        if seg is not None and is_lid(seg, min_length_m=s.board_max_m, flat_ratio=s.flat_ratio,
+        if seg is not None and is_lid(seg, min_length_m=s.lid_min_m, flat_ratio=s.flat_ratio,
                                       lying_cos=s.lying_cos):
             # Other objects standing in front of or behind the lid are no keyboard (pieces of
             # the keyboard itself are low: most of their points within 1.5 cm of the table).
@@ -381,7 +391,7 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
                     others[other.pixels] = True
             laptop = with_keyboard(seg, geo, min_height_m=s.keyboard_min_m, others=others)
             if laptop is None:
-                rejected.append((seg, "a standing flat board (no keyboard in front)"))
+                rejected.append((seg, f"{BOARD} (no keyboard in front)"))
                 merged[k] = None
                 continue
             merged[k] = laptop

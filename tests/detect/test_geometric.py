@@ -4,7 +4,7 @@ held-out synthetic views, and the real frame's hand masks."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -292,6 +292,20 @@ def test_a_leaning_lid_is_one_piece(detector, tmp_path):
         dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
         best = max(dets, key=lambda d: iou(d.mask, truth))
         assert best.category == "laptop" and iou(best.mask, truth) > 0.8, k
+
+
+def test_a_short_lid_with_a_keyboard_is_a_laptop(detector, tmp_path):
+    # Frame 61 of seed 32: a small laptop whose lid, partly behind a bottle, shows 17.5 cm of
+    # its length, under the 20 cm of a board that is tested as a lid in any case; it was
+    # dropped as a standing board. With the keyboard in front of it, it is a laptop.
+    frame, truth = synthetic_object(tmp_path, 32, 61, "laptop")
+    dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    best = max(dets, key=lambda d: iou(d.mask, truth))
+    assert best.category == "laptop" and iou(best.mask, truth) > 0.85
+    shorter = GeometricDetector(detector.classifier,
+                                settings=replace(detector.settings, lid_min_m=0.2))
+    dets = shorter.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    assert not any(d.category == "laptop" and iou(d.mask, truth) > 0.5 for d in dets)
 
 
 def test_pieces_of_one_object_are_joined(detector):
