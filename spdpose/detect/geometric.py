@@ -40,7 +40,7 @@ from spdpose.detect.categorise import categorise, classifier_probabilities, size
 from spdpose.detect.classifier import InstanceClassifier, load_classifier
 from spdpose.detect.detection import Detection
 from spdpose.detect.footprint import FootprintSettings, footprint_parts
-from spdpose.detect.laptop import is_lid, with_keyboard
+from spdpose.detect.laptop import is_lid, lid_over_edge, with_keyboard
 from spdpose.detect.planes import find_planes, standing_extent, support_and_walls
 from spdpose.detect.segments import (
     SceneGeometry,
@@ -66,6 +66,7 @@ KIND = "geometric"
 TOO_TALL = "too tall (a wall or furniture)"
 TOO_WIDE = "too wide"
 BOARD = "a standing flat board"
+FLAT = "flat on the table"
 #: Categories whose masks take the low points inside their outline (:func:`floor_mask`).
 FLOORED = ("bowl", "laptop")
 
@@ -123,6 +124,9 @@ class GeometricSettings:
             millimetres of a wall: too low to be candidates; inside the outline of an upright
             bowl or an open laptop every pixel is the object, so 0 takes them all); None: it
             does not.
+        plate_min_m: a piece flat on the table at least this wide (a keyboard plate) is a
+            laptop when a lid stands on one of its edges
+            (:func:`spdpose.detect.laptop.lid_over_edge`); None: it is not tested.
         keyboard_min_m: a laptop's keyboard is at least this high over the table; a lid with
             nothing of a keyboard in front of it (such points or depth holes) is a board.
         footprint: how a segment is split into the objects its footprint on the table
@@ -161,6 +165,7 @@ class GeometricSettings:
     floor_min_m: float | None = 0.0
     grow_px: int = 2
     keyboard_min_m: float = 0.004
+    plate_min_m: float | None = 0.15
     categoriser: str = "size"
     footprint: FootprintSettings = FootprintSettings()
     seed: int = 0
@@ -276,7 +281,7 @@ def not_an_object(seg: Segment, geo: SceneGeometry, s: GeometricSettings) -> str
     if len(seg.points) < s.min_points:
         return "too few points"
     if seg.top < s.min_top_m:
-        return "flat on the table"
+        return FLAT
     if seg.base > s.max_base_m and not hidden_below(seg, geo):
         return "does not stand on the table"
     return not_a_piece(seg, s)
@@ -409,6 +414,8 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
             rejected.append((seg, why))
         else:
             kept.append(seg)
+    if s.plate_min_m is not None:
+        kept, rejected = plates_with_lids(kept, rejected, geo, s)
     scenery = np.zeros(geo.valid.shape, bool)
     for seg, why in rejected:
         if why in (TOO_WIDE, TOO_TALL):
@@ -416,6 +423,29 @@ def segments_on_support(geo: SceneGeometry, s: GeometricSettings
     for seg in kept:
         seg.step_m = step_height(seg, geo, scenery)
     return kept, rejected
+
+
+def plates_with_lids(kept: list[Segment], rejected: list[tuple[Segment, str]],
+                     geo: SceneGeometry, s: GeometricSettings
+                     ) -> tuple[list[Segment], list[tuple[Segment, str]]]:
+    """The keyboard plates among the pieces rejected as flat on the table that have a lid
+    standing on an edge (:func:`spdpose.detect.laptop.lid_over_edge`), moved to the kept
+    segments with the lid's points; what no kept segment claims may be a lid.
+    """
+    free = geo.candidate.copy()
+    for seg in kept:
+        free.flat[seg.pixels] = False
+    kept, still = list(kept), []
+    for seg, why in rejected:
+        laptop = None
+        if why == FLAT and seg.diam >= s.plate_min_m:
+            laptop = lid_over_edge(seg, geo, free)
+        if laptop is not None and not_an_object(laptop, geo, s) is None:
+            kept.append(laptop)
+            free.flat[laptop.pixels] = False
+        else:
+            still.append((seg, why))
+    return kept, still
 
 
 def working_frame(depth_m: np.ndarray, intrinsics: Intrinsics, stride: int

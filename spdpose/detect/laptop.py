@@ -96,3 +96,70 @@ def with_keyboard(lid: Segment, geo: SceneGeometry, *, min_height_m: float,
                                 geo.heights.ravel()[with_depth].astype(np.float64),
                                 p @ plane_basis(geo.support.normal).T))
     return replace(out, holes=np.concatenate([out.holes, holes]))
+
+
+def lid_over_edge(plate: Segment, geo: SceneGeometry, free: np.ndarray, *,
+                  min_cover: float = 0.6, min_points: int = 20, max_lean_deg: float = 50.0,
+                  fit_m: float = 0.015, thin_ratio: float = 0.35, min_height_m: float = 0.04,
+                  max_height_m: float = 0.4) -> Segment | None:
+    """A keyboard plate with the lid standing on one of its edges, or None.
+
+    A laptop seen from its side, or its lid from behind at a grazing angle, shows a plate
+    a centimetre or two thick (too low to stand out) and, of the lid, a sliver that depth
+    edges cut into pieces too small to keep. The sliver's points still say what it is: they
+    rise behind one edge of the plate (the hinge), spread along most of it, and lie in one
+    thin plane leaning back by at most ``max_lean_deg`` (a lid opens 85-135 degrees). An
+    object standing beside a plate spans a small part of its edge and is no plane.
+
+    Args:
+        plate: a low flat segment (the keyboard); free: (H, W) bool, the pixels no object
+            kept by the detector claims.
+        min_cover: the share of the edge's length the lid's points must span (1 cm bins).
+        min_points: the fewest lid points (at the geometry's resolution).
+        fit_m, thin_ratio: the lid's points lie within this RMS distance of their plane, m,
+            and within this share of their spread across it (its narrower side).
+        min_height_m, max_height_m: the heights over the table of the lid's points, m.
+
+    Returns:
+        The plate with the lid's points joined.
+    """
+    xy = plate.xy
+    c0 = xy.mean(axis=0)
+    _, axes = np.linalg.eigh(np.cov((xy - c0).T))
+    q = (xy - c0) @ axes
+    lo, hi = np.percentile(q, 2, axis=0), np.percentile(q, 98, axis=0)
+    tall = np.flatnonzero((free & geo.valid & (geo.heights > min_height_m)
+                           & (geo.heights < max_height_m)).ravel())
+    if len(tall) < min_points:
+        return None
+    p = geo.points.reshape(-1, 3)[tall].astype(np.float64)
+    h = geo.heights.ravel()[tall].astype(np.float64)
+    txy = p @ plane_basis(geo.support.normal).T
+    qt = (txy - c0) @ axes
+    lean = np.tan(np.radians(max_lean_deg))
+    max_tilt = np.sin(np.radians(max_lean_deg))  # |cos| of the lid's normal with the table's
+    best, best_cover = None, min_cover
+    for ax in (0, 1):
+        length = max(float(hi[1 - ax] - lo[1 - ax]), 0.01)
+        along = qt[:, 1 - ax]
+        for edge, sign in ((hi[ax], 1.0), (lo[ax], -1.0)):
+            out = sign * (qt[:, ax] - edge)  # behind the edge, away from the plate
+            on = ((out > -0.04) & (out < 0.03 + lean * h) & (along > lo[1 - ax] - 0.02)
+                  & (along < hi[1 - ax] + 0.02))
+            if on.sum() < min_points:
+                continue
+            bins = np.unique(np.floor((along[on] - lo[1 - ax]) / 0.01))
+            cover = len(bins) * 0.01 / length
+            if cover < best_cover:
+                continue
+            # The lid is a plane: thin against its width, leaning back at most max_lean_deg.
+            c = p[on] - p[on].mean(axis=0)
+            var, vecs = np.linalg.eigh(c.T @ c / len(c))
+            spread = np.sqrt(np.clip(var, 0.0, None))
+            if (spread[0] <= fit_m and spread[0] <= thin_ratio * spread[1]
+                    and abs(float(vecs[:, 0] @ geo.support.normal)) <= max_tilt):
+                best, best_cover = on, cover
+    if best is None:
+        return None
+    lid = Segment(tall[best], plate.shape, p[best], h[best], txy[best])
+    return join(plate, lid)

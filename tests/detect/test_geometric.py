@@ -22,6 +22,7 @@ from spdpose.detect.geometric import (
     segment_of_mask,
     working_frame,
 )
+from spdpose.detect.laptop import lid_over_edge
 from spdpose.detect.planes import ScenePlane, find_planes, standing_extent, support_and_walls
 from spdpose.detect.segments import subset
 from spdpose.evaluation.gt_masks import masks_from_boxes
@@ -306,6 +307,52 @@ def test_a_short_lid_with_a_keyboard_is_a_laptop(detector, tmp_path):
                                 settings=replace(detector.settings, lid_min_m=0.2))
     dets = shorter.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
     assert not any(d.category == "laptop" and iou(d.mask, truth) > 0.5 for d in dets)
+
+
+def plate_and(other, detector):
+    """A keyboard plate (32 x 22 cm, 1.2 cm: flat on the table) and ``other`` behind its back
+    edge: the geometry, the plate's segment and the other shape's candidate pixels."""
+    depth, ids = render([Block(0.0, 0.0, 0.16, 0.11, 0.012), other])
+    geo = scene_geometry(*working_frame(depth, CAMERA, detector.settings.work_stride),
+                         detector.settings)
+    small = ids[::2, ::2]
+    return geo, segment_of_mask(geo, small == 1), geo.candidate & (small == 2)
+
+
+def test_a_lid_on_a_plates_edge_makes_a_laptop(detector):
+    # A lid (8 mm thick, 20 cm tall) standing on the plate's back edge: it spans the whole
+    # edge in one thin plane, so the plate and the lid (its points over 4 cm) are one laptop.
+    geo, plate, lid = plate_and(Block(0.0, 0.114, 0.16, 0.004, 0.2), detector)
+    laptop = lid_over_edge(plate, geo, geo.candidate)
+    assert laptop is not None
+    got = np.zeros(geo.valid.size, bool)
+    got[laptop.pixels] = True
+    upper = lid & (geo.heights > 0.04)
+    assert got[upper.ravel()].mean() > 0.98
+    assert len(laptop.pixels) - len(plate.pixels) <= upper.sum()
+
+
+@pytest.mark.parametrize("other", [
+    Cylinder(0.0, 0.15, 0.035, 0.12),     # a can behind the edge: 7 of its 32 cm
+    Block(0.0, 0.17, 0.15, 0.05, 0.15),   # a box as wide as the edge: its top and front
+])
+def test_what_stands_behind_a_plate_is_no_lid(detector, other):
+    geo, plate, behind = plate_and(other, detector)
+    assert behind.sum() > 100
+    assert lid_over_edge(plate, geo, geo.candidate) is None
+
+
+def test_a_laptop_seen_as_a_plate_and_a_sliver(detector, tmp_path):
+    # Frame 50 of seed 33: a laptop whose base (under 2 cm) is all that stands out; its lid,
+    # seen from behind at a grazing angle, is a sliver cut into pieces of a few pixels.
+    frame, truth = synthetic_object(tmp_path, 33, 50, "laptop")
+    dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    best = max(dets, key=lambda d: iou(d.mask, truth))
+    assert best.category == "laptop" and iou(best.mask, truth) > 0.7
+    without = GeometricDetector(detector.classifier,
+                                settings=replace(detector.settings, plate_min_m=None))
+    dets = without.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+    assert not any(iou(d.mask, truth) > 0.5 for d in dets)
 
 
 def test_pieces_of_one_object_are_joined(detector):
