@@ -255,9 +255,9 @@ class Predictor:
                 points = instance_points(detections[i].mask, frame.depth.metres, frame.intrinsics,
                                          erode_px=self.refine.erode_px,
                                          window=prepared[i].window)
-                _apply_refinement(obj, refine_pose(points, obj.shape, fits[i].transform,
-                                                   frame.depth.metres, frame.intrinsics,
-                                                   self.refine, rng))
+                _apply_refinement(obj, refine_pose(
+                    points, obj.shape, fits[i].transform, frame.depth.metres, frame.intrinsics,
+                    self.refine, rng, flip=obj.category in self.refine.flip_categories))
         t4 = time.perf_counter()
         doc.timings_ms.update(preprocess=1e3 * (t1 - t0), network=1e3 * (t2 - t1),
                               fit=1e3 * (t3 - t2))

@@ -66,6 +66,8 @@ class Refinement:
         rotation_change_deg, translation_change_m, scale_change: refined against RANSAC.
         free_before, free_after: share of the posed model's points in space the depth saw
             empty (:func:`free_space_violation`), RANSAC and refined pose.
+        flipped: whether the refinement started from the RANSAC pose turned upside down
+            (:func:`upside_down`), which explained the points better.
     """
 
     method: str
@@ -84,6 +86,7 @@ class Refinement:
     scale_change: float | None = None
     free_before: float | None = None
     free_after: float | None = None
+    flipped: bool = False
 
     def to_dict(self) -> dict:
         """The ``refinement`` entry of the object's JSON form."""
@@ -100,6 +103,7 @@ class Refinement:
             "translation_change_m": num(self.translation_change_m),
             "scale_change": num(self.scale_change),
             "free_space_before": num(self.free_before), "free_space_after": num(self.free_after),
+            "flipped": bool(self.flipped),
         }
 
 
@@ -199,9 +203,72 @@ def free_space_violation(model: np.ndarray, depth_m: np.ndarray, intrinsics: Int
     return float(np.mean(seen[known] > front[inside, 2][known] + margin_m))
 
 
+@dataclass
+class _Run:
+    """One ICP run from a start pose: the refined pose (None when it failed, with the reason),
+    its fit measure and inlier share, and the stages' log.
+    """
+
+    refined: Similarity | None
+    reason: str
+    fit_m: float
+    inliers: float
+    stages: list[dict]
+
+
+def upside_down(transform: Similarity) -> Similarity:
+    """The pose turned over: the model rotated by 180 degrees about its own x axis (through the
+    NOCS origin, the box's centre), so that its top is where its bottom was.
+    """
+    return Similarity(transform.scale, transform.rotation @ np.diag([1.0, -1.0, -1.0]),
+                      transform.translation)
+
+
+def _icp(cloud: o3d.geometry.PointCloud, coarse: o3d.geometry.PointCloud, points: np.ndarray,
+         shape: np.ndarray, start: Similarity, distances: list[float],
+         settings: RefineSettings, with_scale: bool) -> _Run:
+    """ICP of the observed points onto the reconstruction posed by ``start``, coarse to fine
+    (``distances``, m), and the pose of the model that it implies.
+    """
+    reg = o3d.pipelines.registration
+    posed = start.apply(shape)
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(posed))
+    tau = distances[-1]
+    estimation = reg.TransformationEstimationPointToPoint(with_scaling=with_scale)
+    step = np.eye(4)
+    stages = []
+    for k, distance in enumerate(distances):
+        last = k == len(distances) - 1
+        iterations = settings.max_iterations if last else settings.coarse_iterations
+        criteria = reg.ICPConvergenceCriteria(max_iteration=iterations)
+        icp = reg.registration_icp(cloud if last else coarse, target, distance, step, estimation,
+                                   criteria)
+        step = np.asarray(icp.transformation)
+        stages.append({"distance_m": float(distance), "max_iterations": int(iterations),
+                       "fitness": float(icp.fitness)})
+    # One last step on the last correspondences, in numpy: it makes the answer independent of
+    # the order of Open3D's parallel sums (and so of the thread count) to the last bit.
+    pairs = np.asarray(icp.correspondence_set, np.int64).reshape(-1, 2)
+    if pairs.shape[0] < MIN_REFINE_POINTS:
+        return _Run(None, "too few inliers", np.inf, 0.0, stages)
+    step = _refit(points[pairs[:, 0]], posed[pairs[:, 1]], with_scale)
+    fit, inliers = _fit(points, posed, step, reg.evaluate_registration(cloud, target, tau, step),
+                        tau)
+    # ICP moved the observed points by ``step`` = [c Rd | td] onto the model; the model moves by
+    # the inverse: s' = s / c, R' = Rd^T R, t' = Rd^T (t - td) / c.
+    # Rigid ICP leaves the scale exactly as it was (no cube root of a determinant of 1 +- eps).
+    c = float(np.cbrt(np.linalg.det(step[:3, :3]))) if with_scale else 1.0
+    if not np.isfinite(c) or c <= 0:
+        return _Run(None, "degenerate transform", fit, inliers, stages)
+    rd = step[:3, :3] / c
+    refined = Similarity(start.scale / c, rd.T @ start.rotation,
+                         rd.T @ (start.translation - step[:3, 3]) / c)
+    return _Run(refined, "", fit, inliers, stages)
+
+
 def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
                 depth_m: np.ndarray, intrinsics: Intrinsics, settings: RefineSettings,
-                rng: np.random.Generator) -> Refinement:
+                rng: np.random.Generator, *, flip: bool = False) -> Refinement:
     """Refine a RANSAC-Umeyama pose so that the observed points fit the reconstruction.
 
     Args:
@@ -213,6 +280,8 @@ def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
         intrinsics: the frame's camera.
         settings: the refinement's parameters.
         rng: the down-sampling's subset draw.
+        flip: also refine from the pose turned upside down (:func:`upside_down`) and keep that
+            when it fits the points better by ``settings.flip_gain`` (a bowl lying upside down).
 
     Returns:
         A :class:`Refinement`; its ``transform`` is the pose to report.
@@ -249,37 +318,23 @@ def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
     result.fit_before_m, result.inliers_before = _fit(
         points, posed, np.eye(4), reg.evaluate_registration(cloud, target, tau, np.eye(4)), tau)
     with_scale = settings.method == REFINE_ICP_SCALE
-    estimation = reg.TransformationEstimationPointToPoint(with_scaling=with_scale)
-    step = np.eye(4)
-    for k, distance in enumerate(distances):
-        last = k == len(distances) - 1
-        iterations = settings.max_iterations if last else settings.coarse_iterations
-        criteria = reg.ICPConvergenceCriteria(max_iteration=iterations)
-        icp = reg.registration_icp(cloud if last else coarse, target, distance, step, estimation,
-                                   criteria)
-        step = np.asarray(icp.transformation)
-        result.stages.append({"distance_m": float(distance), "max_iterations": int(iterations),
-                              "fitness": float(icp.fitness)})
-    # One last step on the last correspondences, in numpy: it makes the answer independent of
-    # the order of Open3D's parallel sums (and so of the thread count) to the last bit.
-    pairs = np.asarray(icp.correspondence_set, np.int64).reshape(-1, 2)
-    if pairs.shape[0] < MIN_REFINE_POINTS:
-        result.reason = "too few inliers"
+    run = _icp(cloud, coarse, points, shape, transform, distances, settings, with_scale)
+    if flip:
+        # A bowl seen upside down (a dome) comes out of the network the right way up: the same
+        # refinement from the pose turned over, kept where it explains the points clearly better.
+        over = _icp(cloud, coarse, points, shape, upside_down(transform), distances, settings,
+                    with_scale)
+        if over.refined is not None and (run.refined is None or
+                                         over.fit_m < (1.0 - settings.flip_gain) * run.fit_m):
+            run = over
+            result.flipped = True
+    result.stages = run.stages
+    if np.isfinite(run.fit_m):
+        result.fit_after_m, result.inliers_after = run.fit_m, run.inliers
+    if run.refined is None:
+        result.reason = run.reason
         return result
-    step = _refit(points[pairs[:, 0]], posed[pairs[:, 1]], with_scale)
-    result.fit_after_m, result.inliers_after = _fit(
-        points, posed, step, reg.evaluate_registration(cloud, target, tau, step), tau)
-
-    # ICP moved the observed points by ``step`` = [c Rd | td] onto the model; the model moves by
-    # the inverse: s' = s / c, R' = Rd^T R, t' = Rd^T (t - td) / c.
-    # Rigid ICP leaves the scale exactly as it was (no cube root of a determinant of 1 +- eps).
-    c = float(np.cbrt(np.linalg.det(step[:3, :3]))) if settings.method == REFINE_ICP_SCALE else 1.0
-    if not np.isfinite(c) or c <= 0:
-        result.reason = "degenerate transform"
-        return result
-    rd = step[:3, :3] / c
-    refined = Similarity(transform.scale / c, rd.T @ transform.rotation,
-                         rd.T @ (transform.translation - step[:3, 3]) / c)
+    refined = run.refined
     result.rotation_change_deg = rotation_angle_deg(transform.rotation, refined.rotation)
     result.translation_change_m = float(np.linalg.norm(refined.translation
                                                        - transform.translation))

@@ -43,6 +43,10 @@ class RefineSettings:
         max_scale_change: largest relative change of the scale (``icp-scale``).
         free_margin_m: depth tolerance of the free-space test, m.
         max_free_increase: largest rise of the fraction of model points in free space.
+        flip_categories: categories also refined from their pose turned upside down (a bowl
+            lying upside down is reconstructed the right way up by the network).
+        flip_gain: the turned pose is kept when its fit measure is below the other's by at
+            least this fraction.
     """
 
     method: str = REFINE_ICP
@@ -61,6 +65,8 @@ class RefineSettings:
     max_scale_change: float = 0.15
     free_margin_m: float = 0.02
     max_free_increase: float = 0.10
+    flip_categories: tuple[str, ...] = ("bowl",)
+    flip_gain: float = 0.1
 
     def __post_init__(self) -> None:
         if self.method not in REFINE_METHODS or self.method == REFINE_NONE:

@@ -17,7 +17,7 @@ from spdpose.evaluation.gt_masks import masks_from_boxes
 from spdpose.evaluation.per_object import object_errors
 from spdpose.evaluation.readers import document_instances, nocs_label_instances
 from spdpose.geometry.align import Similarity
-from spdpose.geometry.camera import Intrinsics, backproject, preset
+from spdpose.geometry.camera import Intrinsics, backproject, preset, project
 from spdpose.geometry.rotations import rotation_angle_deg
 from spdpose.io.nocs_files import read_nocs_map
 from spdpose.io.results import frame_schema
@@ -271,3 +271,56 @@ def test_on_the_real_frame_with_ground_truth_refinement_is_not_worse():
     for e in errors["icp"]:
         if e.category in ("bowl", "bottle"):
             assert e.degrees < 15.0 and e.shift_cm < 2.0, e
+
+
+def bowl_shell(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 3) NOCS points of a bowl: the lower half of a sphere's surface, its opening up (+y),
+    centred on its box (y from -0.25 to 0.25)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(4 * n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 1] < 0][:n]
+    return 0.5 * d + np.array([0.0, 0.25, 0.0])
+
+
+def seen_from_camera(posed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What a camera at the origin sees of posed model points (Open3D's hidden point removal)
+    and their depth map (each pixel the nearest point; 0 elsewhere)."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(posed))
+    _, kept = cloud.hidden_point_removal(np.zeros(3), 100.0 * np.linalg.norm(posed, axis=1).max())
+    seen = posed[np.asarray(kept)]
+    depth = np.zeros((480, 640))
+    u, v = np.round(project(seen, INTR)).astype(int).T
+    order = np.argsort(-seen[:, 2])  # the nearest point written last
+    depth[v[order], u[order]] = seen[order, 2]
+    return seen, depth
+
+
+def y_axis_error(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between the y axes of two rotations, degrees (a bowl's symmetric rotation error)."""
+    return float(np.degrees(np.arccos(np.clip(a[:, 1] @ b[:, 1], -1.0, 1.0))))
+
+
+@pytest.mark.parametrize("upside_down_truth", [True, False])
+def test_a_bowl_upside_down_is_turned_over(upside_down_truth):
+    # A bowl 16 cm across, 60 cm in front of a camera that looks down on it at 40 degrees. The
+    # network reconstructs a bowl lying upside down the right way up, so RANSAC's pose is 180
+    # degrees off: refined from the pose turned over as well, the dome the camera sees fits
+    # the turned model and the pose comes out right; a bowl standing upright stays upright.
+    model = bowl_shell(2000)
+    down = np.diag([1.0, -1.0, -1.0]) if upside_down_truth else np.eye(3)
+    tilt = axis_angle([1.0, 0.0, 0.0], -130.0)  # camera y points down: the bowl's up is -y
+    truth = Similarity(0.16, tilt @ down, np.array([0.02, 0.01, 0.6]))
+    points, depth = seen_from_camera(truth.apply(model))
+    start = Similarity(truth.scale, axis_angle([0.2, 0.3, 1.0], 4.0) @ tilt, truth.translation)
+    off = y_axis_error(start.rotation, truth.rotation)
+    assert off == pytest.approx(180.0 if upside_down_truth else 0.0, abs=5.0)
+    res = refine_pose(points, model, start, depth, INTR, RefineSettings(),
+                      np.random.default_rng(0), flip=True)
+    assert res.flipped == upside_down_truth
+    assert res.accepted and y_axis_error(res.transform.rotation, truth.rotation) < 3.0
+    plain = refine_pose(points, model, start, depth, INTR, RefineSettings(),
+                        np.random.default_rng(0))
+    assert not plain.flipped
+    if upside_down_truth:
+        assert y_axis_error(plain.transform.rotation, truth.rotation) > 150.0
