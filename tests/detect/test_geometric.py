@@ -295,20 +295,6 @@ def test_a_leaning_lid_is_one_piece(detector, tmp_path):
         assert best.category == "laptop" and iou(best.mask, truth) > 0.8, k
 
 
-def test_a_short_lid_with_a_keyboard_is_a_laptop(detector, tmp_path):
-    # Frame 61 of seed 32: a small laptop whose lid, partly behind a bottle, shows 17.5 cm of
-    # its length, under the 20 cm of a board that is tested as a lid in any case; it was
-    # dropped as a standing board. With the keyboard in front of it, it is a laptop.
-    frame, truth = synthetic_object(tmp_path, 32, 61, "laptop")
-    dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
-    best = max(dets, key=lambda d: iou(d.mask, truth))
-    assert best.category == "laptop" and iou(best.mask, truth) > 0.85
-    shorter = GeometricDetector(detector.classifier,
-                                settings=replace(detector.settings, lid_min_m=0.2))
-    dets = shorter.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
-    assert not any(d.category == "laptop" and iou(d.mask, truth) > 0.5 for d in dets)
-
-
 def plate_and(other, detector):
     """A keyboard plate (32 x 22 cm, 1.2 cm: flat on the table) and ``other`` behind its back
     edge: the geometry, the plate's segment and the other shape's candidate pixels."""
@@ -342,17 +328,23 @@ def test_what_stands_behind_a_plate_is_no_lid(detector, other):
     assert lid_over_edge(plate, geo, geo.candidate) is None
 
 
-def test_a_laptop_seen_as_a_plate_and_a_sliver(detector, tmp_path):
+@pytest.mark.parametrize("seed, k, without, min_iou", [
+    # Frame 61 of seed 32: a small laptop whose lid, partly behind a bottle, shows 17.5 cm of
+    # its length, under the 20 cm from which a board is tested as a lid in any case; it was
+    # dropped as a standing board. With the keyboard in front of it, it is a laptop.
+    (32, 61, {"lid_min_m": 0.2}, 0.85),
     # Frame 50 of seed 33: a laptop whose base (under 2 cm) is all that stands out; its lid,
     # seen from behind at a grazing angle, is a sliver cut into pieces of a few pixels.
-    frame, truth = synthetic_object(tmp_path, 33, 50, "laptop")
-    dets = detector.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
-    best = max(dets, key=lambda d: iou(d.mask, truth))
-    assert best.category == "laptop" and iou(best.mask, truth) > 0.7
-    without = GeometricDetector(detector.classifier,
-                                settings=replace(detector.settings, plate_min_m=None))
-    dets = without.detect(frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
-    assert not any(iou(d.mask, truth) > 0.5 for d in dets)
+    (33, 50, {"plate_min_m": None}, 0.7),
+])
+def test_a_laptop_seen_in_part(detector, tmp_path, seed, k, without, min_iou):
+    frame, truth = synthetic_object(tmp_path, seed, k, "laptop")
+    for settings, found in ((detector.settings, True),
+                            (replace(detector.settings, **without), False)):
+        dets = GeometricDetector(detector.classifier, settings=settings).detect(
+            frame.rgb, frame.depth.metres, intrinsics=frame.intrinsics)
+        best = max((iou(d.mask, truth) for d in dets if d.category == "laptop"), default=0.0)
+        assert best > min_iou if found else best < 0.5
 
 
 def test_pieces_of_one_object_are_joined(detector):
