@@ -402,8 +402,13 @@ def standing_flat(seg: Segment, ratio: float, lying_cos: float) -> bool:
     return flat(seg, ratio) and seg.tilt_cos < lying_cos
 
 
+#: Two pieces of one object (:func:`same_object`) lie at most this far apart, m: its largest
+#: gap, a laptop's keyboard's.
+KEYBOARD_GAP_M = 0.06
+
+
 def same_object(a: Segment, b: Segment, *, gap_m: float = 0.04, growth_m: float = 0.015,
-                keyboard_gap_m: float = 0.06) -> bool:
+                keyboard_gap_m: float = KEYBOARD_GAP_M) -> bool:
     """Whether two segments are pieces of one object.
 
     - A container's inside and outside, cut apart at the rim's depth edge: they lie within
@@ -444,7 +449,15 @@ def merge_segments(segs: list[Segment], *, radius_px: int = 40) -> list[Segment]
     while merged:
         merged = False
         boxes = np.array([seg.box for _, seg in live], np.int64).reshape(-1, 4)
-        for i, j in near_pairs(boxes, radius_px):
+        pairs = near_pairs(boxes, radius_px)
+        # Pairs whose points' bounding boxes lie farther apart than any gap within an object
+        # are no pieces of one (same_object would say so after its own tests): most pairs.
+        lo = np.array([seg.sparse_bounds[0] for _, seg in live]).reshape(-1, 3)
+        hi = np.array([seg.sparse_bounds[1] for _, seg in live]).reshape(-1, 3)
+        a_, b_ = pairs[:, 0], pairs[:, 1]
+        apart_m = np.linalg.norm(np.maximum(0.0, np.maximum(lo[a_] - hi[b_], lo[b_] - hi[a_])),
+                                 axis=1)
+        for i, j in pairs[apart_m <= KEYBOARD_GAP_M]:
             (ka, a), (kb, b) = live[i], live[j]
             if (ka, kb) in apart:
                 continue
