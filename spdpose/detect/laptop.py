@@ -14,7 +14,14 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from spdpose.detect.segments import SceneGeometry, Segment, join, plane_basis, standing_flat
+from spdpose.detect.segments import (
+    SceneGeometry,
+    Segment,
+    join,
+    percentiles,
+    plane_basis,
+    standing_flat,
+)
 from spdpose.geometry.camera import project
 
 
@@ -127,7 +134,7 @@ def lid_over_edge(plate: Segment, geo: SceneGeometry, free: np.ndarray, *,
     c0 = xy.mean(axis=0)
     _, axes = np.linalg.eigh(np.cov((xy - c0).T))
     q = (xy - c0) @ axes
-    lo, hi = np.percentile(q, 2, axis=0), np.percentile(q, 98, axis=0)
+    lo, hi = percentiles(q, (2, 98))
     tall = np.flatnonzero((free & geo.valid & (geo.heights > min_height_m)
                            & (geo.heights < max_height_m)).ravel())
     if len(tall) < min_points:

@@ -360,13 +360,25 @@ def gap(a: Segment, b: Segment) -> float:
     return float(np.min(np.asarray(ca.compute_point_cloud_distance(cb))))
 
 
+def bounds_apart(alo: np.ndarray, ahi: np.ndarray, blo: np.ndarray, bhi: np.ndarray
+                 ) -> np.ndarray:
+    """How far two axis-aligned boxes lie apart along each axis (0 where they overlap), m.
+
+    Args:
+        alo, ahi, blo, bhi: (..., 3) lower and upper corners, m.
+
+    Returns:
+        (..., 3).
+    """
+    return np.maximum(0.0, np.maximum(alo - bhi, blo - ahi))
+
+
 def gap_above(a: Segment, b: Segment, distance_m: float) -> bool:
     """Whether :func:`gap` exceeds ``distance_m``; decided from the bounding boxes of the
     sparse points where they are that far apart (most pairs), which costs no distance query.
     """
     (alo, ahi), (blo, bhi) = a.sparse_bounds, b.sparse_bounds
-    apart = np.maximum(0.0, np.maximum(alo - bhi, blo - ahi))
-    if float(np.linalg.norm(apart)) > distance_m:
+    if float(np.linalg.norm(bounds_apart(alo, ahi, blo, bhi))) > distance_m:
         return True
     return gap(a, b) >= distance_m
 
@@ -455,8 +467,7 @@ def merge_segments(segs: list[Segment], *, radius_px: int = 40) -> list[Segment]
         lo = np.array([seg.sparse_bounds[0] for _, seg in live]).reshape(-1, 3)
         hi = np.array([seg.sparse_bounds[1] for _, seg in live]).reshape(-1, 3)
         a_, b_ = pairs[:, 0], pairs[:, 1]
-        apart_m = np.linalg.norm(np.maximum(0.0, np.maximum(lo[a_] - hi[b_], lo[b_] - hi[a_])),
-                                 axis=1)
+        apart_m = np.linalg.norm(bounds_apart(lo[a_], hi[a_], lo[b_], hi[b_]), axis=1)
         for i, j in pairs[apart_m <= KEYBOARD_GAP_M]:
             (ka, a), (kb, b) = live[i], live[j]
             if (ka, kb) in apart:

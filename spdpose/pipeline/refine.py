@@ -225,14 +225,13 @@ def upside_down(transform: Similarity) -> Similarity:
 
 
 def _icp(cloud: o3d.geometry.PointCloud, coarse: o3d.geometry.PointCloud, points: np.ndarray,
-         shape: np.ndarray, start: Similarity, distances: list[float],
-         settings: RefineSettings, with_scale: bool) -> _Run:
-    """ICP of the observed points onto the reconstruction posed by ``start``, coarse to fine
-    (``distances``, m), and the pose of the model that it implies.
+         start: Similarity, posed: np.ndarray, target: o3d.geometry.PointCloud,
+         distances: list[float], settings: RefineSettings, with_scale: bool) -> _Run:
+    """ICP of the observed points onto the reconstruction posed by ``start`` (``posed``, (V, 3)
+    m, and its cloud ``target``), coarse to fine (``distances``, m), and the pose of the model
+    that it implies.
     """
     reg = o3d.pipelines.registration
-    posed = start.apply(shape)
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(posed))
     tau = distances[-1]
     estimation = reg.TransformationEstimationPointToPoint(with_scaling=with_scale)
     step = np.eye(4)
@@ -318,12 +317,16 @@ def refine_pose(points: np.ndarray, shape: np.ndarray, transform: Similarity,
     result.fit_before_m, result.inliers_before = _fit(
         points, posed, np.eye(4), reg.evaluate_registration(cloud, target, tau, np.eye(4)), tau)
     with_scale = settings.method == REFINE_ICP_SCALE
-    run = _icp(cloud, coarse, points, shape, transform, distances, settings, with_scale)
+    run = _icp(cloud, coarse, points, transform, posed, target, distances, settings,
+               with_scale)
     if flip:
         # A bowl seen upside down (a dome) comes out of the network the right way up: the same
         # refinement from the pose turned over, kept where it explains the points clearly better.
-        over = _icp(cloud, coarse, points, shape, upside_down(transform), distances, settings,
-                    with_scale)
+        turned = upside_down(transform)
+        turned_posed = turned.apply(shape)
+        over = _icp(cloud, coarse, points, turned, turned_posed,
+                    o3d.geometry.PointCloud(o3d.utility.Vector3dVector(turned_posed)),
+                    distances, settings, with_scale)
         if over.refined is not None and (run.refined is None or
                                          over.fit_m < (1.0 - settings.flip_gain) * run.fit_m):
             run = over
